@@ -1,0 +1,147 @@
+"""The simulation of N robots on one track, stepped together; the envs are thin faces over it.
+
+Robot ``i`` draws its restarts and noise from the generator passed for it, so N robots
+stepped here match N single simulations with the same seeds exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.camera import CameraRig
+from sim.config import SimConfig
+from sim.physics import PhysicsWorld, substeps_for
+from sim.sensors import RangeSensors
+from sim.track import build_track
+
+BACKWARD = 3
+
+
+@dataclass
+class StepResult:
+    collided: np.ndarray  # (N,) bool: touched a wall this step; the step is terminal
+    far: np.ndarray  # (N,) bool: every range sensor reads at least far_distance_m
+    reward: np.ndarray  # (N,) float64
+    progress_delta: np.ndarray  # (N,) metres along the centre line this step, signed
+
+
+class Simulation:
+    def __init__(self, config: SimConfig, num_robots: int = 1):
+        self.config = config
+        self.num_robots = num_robots
+        self.track = build_track(config.track)
+        self.actions = config.motion.table()
+        fastest = np.abs(self.actions).max(axis=0)
+        substeps = substeps_for(config.robot, fastest[0], fastest[1], config.motion.period_s)
+        self.physics = PhysicsWorld(self.track, config.robot, num_robots, substeps)
+        self._poses = np.zeros((num_robots, 3))
+        self.cameras = CameraRig(config.cameras, config.robot, self.track)
+        self.range_sensors = RangeSensors(config.ranges, config.robot, self.track)
+        self.range_angles = self.range_sensors.angles
+        self.track_index = np.zeros(num_robots, np.intp)
+        self.progress = np.zeros(num_robots)  # metres along the road since the episode began
+        self.episode_steps = np.zeros(num_robots, np.int64)
+        self.ranges = np.full((num_robots, config.ranges.count), np.inf)
+        clearance = np.array([self.track.clearance(x, y) for x, y in self.track.centerline])
+        self._restart_indices = np.flatnonzero(clearance >= config.restart.min_clearance_m)
+        if len(self._restart_indices) == 0:
+            raise ValueError(f"no point of track {config.track.name!r} has {config.restart.min_clearance_m} m of clearance for restarts")
+
+    def poses(self) -> np.ndarray:
+        """(N, 3): x, y, heading of every robot (a view; copy to keep)."""
+        return self._poses
+
+    def restart(self, i: int, rng: np.random.Generator) -> None:
+        """Put robot ``i`` near the centre line, facing along it, far from the walls."""
+        cfg, track = self.config.restart, self.track
+        while True:
+            k = int(self._restart_indices[rng.integers(len(self._restart_indices))])
+            lateral = rng.uniform(-cfg.lateral_m, cfg.lateral_m)
+            heading = track.tangent_angle[k] + math.radians(rng.uniform(-cfg.heading_deg, cfg.heading_deg))
+            normal = track.tangent_angle[k] + math.pi / 2
+            x = track.centerline[k, 0] + lateral * math.cos(normal)
+            y = track.centerline[k, 1] + lateral * math.sin(normal)
+            if track.clearance(x, y) >= cfg.min_clearance_m:
+                break
+        self.physics.place(i, x, y, heading)
+        self._poses[i] = (x, y, heading)
+        self.track_index[i] = k
+        self.progress[i] = 0.0
+        self.episode_steps[i] = 0
+        self.ranges[i] = self._read_ranges(np.array([i]), {i: rng})[0]
+
+    def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
+        """(len(robots), count) metres from the body's edge to the nearest wall along each sensor."""
+        ranges = self.range_sensors.read(self.poses()[robots])
+        std, cfg = self.config.noise.range_std_m, self.config.ranges
+        if std > 0:
+            for k, i in enumerate(robots):
+                finite = np.isfinite(ranges[k])
+                ranges[k, finite] = np.maximum(ranges[k, finite] + rngs[i].normal(0.0, std, int(finite.sum())), cfg.min_m)
+            ranges[ranges > cfg.max_m] = np.inf
+        return ranges
+
+    def step(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
+        cfg = self.config
+        v, w = self.actions[actions].T.copy()
+        if cfg.noise.wheel_speed_std > 0:
+            for i in range(self.num_robots):
+                v[i], w[i] = self._noisy(v[i], w[i], rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2))
+        collided = self.physics.drive(v, w, cfg.motion.period_s)
+        self._poses = self.physics.poses()
+        self.ranges = self._read_ranges(np.arange(self.num_robots), rngs)
+        delta = self.advance_progress(self._poses)
+        self.episode_steps += 1
+
+        far = (self.ranges >= cfg.reward.far_distance_m).all(axis=1)
+        rc = cfg.reward
+        reward = np.where(far, rc.far, rc.otherwise) + np.where(actions == BACKWARD, rc.backward, 0.0)
+        reward = np.where(collided, rc.collision, reward + rc.progress_per_m * delta)
+        return StepResult(collided, far, reward, delta)
+
+    def advance_progress(self, poses: np.ndarray) -> np.ndarray:
+        """Move each robot's place on the centre line to ``poses``; the signed metres gained."""
+        previous = self.track_index
+        self.track_index = self.track.nearest_index(poses[:, 0], poses[:, 1], around=previous)
+        length = self.track.length
+        delta = self.track.arc_length[self.track_index] - self.track.arc_length[previous]
+        delta = (delta + length / 2) % length - length / 2
+        self.progress += delta
+        return delta
+
+    def _noisy(self, v: float, w: float, scale: np.ndarray) -> tuple[float, float]:
+        half = w * self.config.robot.wheel_base_m / 2
+        left, right = (v - half) * (1 + scale[0]), (v + half) * (1 + scale[1])
+        return (left + right) / 2, (right - left) / self.config.robot.wheel_base_m
+
+    def images(self, rngs: list[np.random.Generator], robots: np.ndarray | None = None) -> np.ndarray:
+        """(len(robots), H, W, 3) uint8 camera images at the current poses; all robots by default."""
+        robots = np.arange(self.num_robots) if robots is None else robots
+        poses = self.poses()[robots]
+        images = self.cameras.render(poses)
+        std = self.config.noise.pixel_std
+        if std > 0:
+            for k, i in enumerate(robots):
+                noisy = images[k] + rngs[i].normal(0.0, std, images[k].shape)
+                images[k] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        return images
+
+    def info(self, i: int, result: StepResult | None = None) -> dict:
+        x, y, heading = self._poses[i]
+        info = {
+            "pose": np.array([x, y, heading]),
+            "progress": float(self.progress[i]),
+            "laps": float(self.progress[i] / self.track.length),
+            "track_index": int(self.track_index[i]),
+        }
+        if result is not None:
+            info.update(
+                collision=bool(result.collided[i]),
+                far=bool(result.far[i]),
+                progress_delta=float(result.progress_delta[i]),
+            )
+        return info

@@ -1,0 +1,88 @@
+"""The simulator as a gymnasium environment: one robot, raw sensors, the paper's four actions."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sim.config import SimConfig, TrackConfig
+from sim.core import Simulation
+from sim.render import base_map, draw_robot
+
+
+def observation_space(config: SimConfig) -> spaces.Dict:
+    """Dict(camera: uint8 (H, W, 3), range: float32 metres, +inf where nothing is in range)."""
+    return spaces.Dict(
+        {
+            "camera": spaces.Box(0, 255, config.image_shape, np.uint8),
+            "range": spaces.Box(0.0, np.inf, (config.ranges.count,), np.float32),
+        }
+    )
+
+
+def resolve_config(config: SimConfig | None, track: str | None) -> SimConfig:
+    config = config or SimConfig()
+    if track is not None and track != config.track.name:
+        from dataclasses import replace
+
+        config = replace(config, track=replace(config.track, name=track))
+        TrackConfig.validate(config.track, "track")
+    return config
+
+
+class RoadEnv(gym.Env):
+    """A two-wheeled robot on a road; terminated on touching a wall, truncated at max_episode_steps.
+
+    ``info`` carries ``collision``, ``far``, ``pose`` (x, y, heading), ``progress`` (metres
+    along the centre line this episode, signed), ``progress_delta`` and ``laps``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+
+    def __init__(self, config: SimConfig | None = None, render_mode: str | None = None, track: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = resolve_config(config, track)
+        self.render_mode = render_mode
+        self.sim = Simulation(self.config, 1)
+        self.observation_space = observation_space(self.config)
+        self.action_space = spaces.Discrete(4)
+        self._trail: list[np.ndarray] = []
+        self._map: np.ndarray | None = None
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        return {"camera": self.sim.images([self.np_random])[0], "range": self.sim.ranges[0].astype(np.float32)}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.sim.restart(0, self.np_random)
+        self._trail = [self.sim.poses()[0].copy()]
+        return self._observation(), self.sim.info(0)
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
+        result = self.sim.step(np.array([int(action)]), [self.np_random])
+        self._trail.append(self.sim.poses()[0].copy())
+        terminated = bool(result.collided[0])
+        truncated = bool(self.sim.episode_steps[0] >= self.config.max_episode_steps) and not terminated
+        return self._observation(), float(result.reward[0]), terminated, truncated, self.sim.info(0, result)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._map is None:
+            self._map = base_map(self.sim.track)
+        return draw_robot(
+            self._map.copy(),
+            self.sim.track,
+            self.sim.poses()[0],
+            self.config.robot.body_radius_m,
+            self.sim.range_angles,
+            self.sim.ranges[0],
+            self.config.ranges.max_m,
+            np.array(self._trail),
+        )
