@@ -11,9 +11,7 @@ import sys
 from pathlib import Path
 
 
-class UserError(Exception):
-    """A mistake in what the user asked for: printed as one line, exit status 2."""
-
+from robot_bridge.errors import UserError
 
 def _sim_config(args: argparse.Namespace):
     from robot_bridge.tomlconfig import load_toml, replace
@@ -80,6 +78,110 @@ def cmd_eval(args: argparse.Namespace) -> None:
     print(json.dumps(metrics.as_dict()) if args.json else f"{label}: {metrics.summary()}")
 
 
+def _train_config(args: argparse.Namespace):
+    import tomllib
+
+    from agent.config import preset
+    from robot_bridge.tomlconfig import ConfigError
+
+    overrides: dict = {}
+    if args.config:
+        try:
+            overrides = tomllib.loads(Path(args.config).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{args.config}: no such config file") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ConfigError(f"{args.config}: not valid TOML ({error})") from None
+    for key, value in (("seed", args.seed), ("total_steps", args.steps), ("max_minutes", args.minutes), ("num_envs", args.envs)):
+        if value is not None:
+            overrides[key] = value
+    if args.method:
+        overrides.setdefault("dqn", {})["method"] = args.method
+    if args.track:
+        overrides.setdefault("sim", {}).setdefault("track", {})["name"] = args.track
+    return preset(args.preset, overrides)
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from agent.train import train
+
+    out = Path(args.out or f"runs/{args.preset}-{args.method or 'best-target'}-seed{args.seed or 0}")
+    config = None if args.resume else _train_config(args)
+    if args.env == "zenoh":
+        raise UserError("--env zenoh needs the zenoh env: see 'dqnbot sim --help' and docs/protocol.md")
+    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet)
+    best = f"{result.best_score:.0f}" if result.best_score is not None else "none yet"
+    print(
+        f"{out}: {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s "
+        f"({result.env_steps_per_s:.0f} env steps/s, {result.updates_per_s:.1f} updates/s); "
+        f"{len(result.evaluations)} evaluations, best score {best}"
+    )
+
+
+def cmd_sim(args: argparse.Namespace) -> None:
+    from robot_bridge.session import SessionOptions, open_session
+    from sim.node import SimNode
+
+    if args.speedup <= 0:
+        raise UserError(f"--speedup must be positive, got {args.speedup}")
+    options = SessionOptions.from_args(args)
+    stop = _stop_on_signals()
+    with open_session(options) as session:
+        node = SimNode(session, options.keys, _sim_config(args), lockstep=not args.realtime, seed=args.seed,
+                       speedup=args.speedup, status_every_s=args.status_every)  # fmt: skip
+        mode = "real-time" if args.realtime else "lockstep"
+        print(f"dqnbot sim: {mode} on {', '.join(options.listen + options.connect) or 'default endpoints'}, namespace {options.namespace}", file=sys.stderr, flush=True)
+        try:
+            node.run(max_steps=args.max_steps, should_stop=stop.is_set)
+        finally:
+            node.close()
+
+
+def _stop_on_signals():
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def cmd_record(args: argparse.Namespace) -> None:
+    import time
+
+    from robot_bridge.recording import Recorder
+    from robot_bridge.session import SessionOptions, open_session
+
+    options = SessionOptions.from_args(args)
+    stop = _stop_on_signals()
+    with open_session(options) as session:
+        recorder = Recorder(session, options.keys, args.out)
+        print(f"dqnbot record: {options.keys.all} -> {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        deadline = time.monotonic() + args.duration if args.duration else float("inf")
+        try:
+            while not stop.is_set() and time.monotonic() < deadline:
+                recorder.drain(0.1)
+        finally:
+            recorder.close()
+    s = recorder.stats
+    print(f"wrote {args.out}: {s.messages} messages, {s.bytes / 1e6:.1f} MB" + (f" ({s.skipped} not CDR, skipped)" if s.skipped else ""))
+
+
+def cmd_replay(args: argparse.Namespace) -> None:
+    from robot_bridge.recording import replay
+    from robot_bridge.session import SessionOptions, open_session
+
+    if args.speed <= 0:
+        raise UserError(f"--speed must be positive, got {args.speed}")
+    options = SessionOptions.from_args(args)
+    stop = _stop_on_signals()
+    remap = (args.from_namespace, options.namespace) if args.from_namespace else None
+    with open_session(options) as session:
+        sent = replay(session, args.file, speed=args.speed, namespace=remap, should_stop=stop.is_set)
+    print(f"replayed {sent} messages from {args.file}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dqnbot",
@@ -91,12 +193,64 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--config", metavar="FILE.toml", help="simulator settings: a [sim] table (see docs/config.md)")
         p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
 
+    from robot_bridge.session import add_session_arguments
+
+    p = sub.add_parser(
+        "sim",
+        help="run the simulator as a robot node on zenoh (same keys and messages as the robot)",
+        description="The simulator on the wire. Lockstep (default): one control step per cmd_vel, sensors carry "
+        "the command's sequence number, episodes start with a query on <ns>/sim/reset. --realtime: runs at 1/T like "
+        "the hardware, holds the last command, stops the robot when commands stop coming.",
+    )
+    sim_options(p)
+    add_session_arguments(p)
+    p.add_argument("--realtime", action="store_true", help="free-running at 1/T instead of lockstep")
+    p.add_argument("--speedup", type=float, default=1.0, help="real-time mode: run this many times faster than real time")
+    p.add_argument("--seed", type=int, default=None, help="seed of the first episode (later ones continue its generator)")
+    p.add_argument("--max-steps", type=int, default=None, help="exit after this many steps")
+    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines (0: none)")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("record", help="record a robot's namespace to MCAP (ROS 2 profile; Foxglove opens it)")
+    add_session_arguments(p)
+    p.add_argument("--out", "-o", required=True, metavar="FILE.mcap", help="file to write")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="publish an MCAP recording again with its original timing")
+    p.add_argument("file", metavar="FILE.mcap")
+    add_session_arguments(p)
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--from-namespace", help="namespace in the recording to move to --namespace")
+    p.set_defaults(func=cmd_replay)
+
     p = sub.add_parser("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
     sim_options(p)
     p.add_argument("--seed", type=int, default=0, help="restart position seed (default 0)")
     p.add_argument("--steps", type=int, default=15, help="drive the scripted policy this many steps first (default 15)")
     p.add_argument("--out", "-o", default="sim-view.png", help="PNG to write (default sim-view.png)")
     p.set_defaults(func=cmd_sim_view)
+
+    p = sub.add_parser(
+        "train",
+        help="train a DQN (the paper's preset, or the fast one)",
+        description="Train a DQN in the simulator. Writes evals.csv, config.json, TensorBoard scalars, "
+        "checkpoint.pt (each evaluation) and best.pt to the run folder.",
+    )
+    p.add_argument("--preset", choices=("paper", "fast"), default="paper", help="paper: the paper's settings; fast: batched envs, tuned to learn in minutes")
+    p.add_argument("--method", choices=("original", "best-target"), help="DQN as published, or with the paper's best-target rule (default)")
+    p.add_argument("--seed", type=int, help="seed for everything (default 0)")
+    p.add_argument("--steps", type=int, help="env steps to train, over all envs (default: the preset's)")
+    p.add_argument("--minutes", type=float, help="stop after this much wall time (default: no limit)")
+    p.add_argument("--envs", type=int, help="robots simulated in parallel (default: the preset's)")
+    p.add_argument("--out", "-o", help="run folder (default runs/PRESET-METHOD-seedN)")
+    p.add_argument("--config", metavar="FILE.toml", help="overrides on top of the preset (see docs/config.md)")
+    p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
+    p.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
+    p.add_argument("--env", choices=("sim", "zenoh"), default="sim", help="train in-process (sim) or through a robot node over zenoh")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="score a policy over one evaluation (the paper's test run)")
     p.add_argument("target", nargs="?", help="a run folder or checkpoint; without it, --policy")
@@ -114,11 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from robot_bridge.tomlconfig import ConfigError
-
     try:
         args.func(args)
-    except (UserError, ConfigError) as error:
+    except UserError as error:
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -21,7 +21,8 @@ class Policy(Protocol):
 @dataclass(frozen=True)
 class EvalMetrics:
     steps: int
-    score: float  # the paper's figure: reward accumulated over the run
+    score: float  # reward accumulated over the run, as the learner was paid
+    paper_score: float  # the same without any progress payment: the paper's figure
     collisions: int
     collisions_per_1000: float
     far_fraction: float  # fraction of steps with every range sensor reading far
@@ -34,7 +35,7 @@ class EvalMetrics:
 
     def summary(self) -> str:
         return (
-            f"score {self.score:.0f} | collisions/1000 {self.collisions_per_1000:.2f} | "
+            f"score {self.score:.0f} (paper {self.paper_score:.0f}) | collisions/1000 {self.collisions_per_1000:.2f} | "
             f"far {100 * self.far_fraction:.1f}% | progress {self.progress_m:.1f} m ({self.laps:.2f} laps)"
         )
 
@@ -43,12 +44,13 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
     """Run ``policy`` on ``env`` (a RoadEnv, or one with the same info keys) for ``steps`` steps."""
     observation, _ = env.reset(seed=seed)
     policy.reset()
-    score = collisions = far = backward = 0
+    score = paper_score = collisions = far = backward = 0
     progress_m = 0.0
     for step in range(steps):
         action = policy(observation)
         observation, reward, terminated, truncated, info = env.step(action)
         score += reward
+        paper_score += info["paper_reward"]
         collisions += bool(info["collision"])
         far += bool(info["far"])
         backward += action == 3
@@ -58,10 +60,11 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
             policy.reset()
         if progress is not None:
             progress(step)
-    length = env.unwrapped.sim.track.length
+    length = env.unwrapped.track_length
     return EvalMetrics(
         steps=steps,
         score=float(score),
+        paper_score=float(paper_score),
         collisions=int(collisions),
         collisions_per_1000=1000.0 * collisions / steps,
         far_fraction=far / steps,

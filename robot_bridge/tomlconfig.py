@@ -15,10 +15,12 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
+from robot_bridge.errors import UserError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A configuration value is wrong; the message names the field."""
 
 
@@ -141,15 +143,15 @@ def to_dict(instance: Any) -> dict[str, Any]:
 
 def replace(instance: T, overrides: dict[str, Any], path: str = "") -> T:
     """A copy of ``instance`` with nested ``overrides`` applied, validated like ``from_dict``."""
-    merged = _merge(to_dict(instance), overrides)
+    merged = merge(to_dict(instance), overrides)
     return from_dict(type(instance), merged, path)
 
 
-def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge(out[key], value)
         else:
             out[key] = value
     return out

@@ -13,13 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.camera import CameraRig
-from sim.config import SimConfig
+from sim.config import RewardConfig, SimConfig
 from sim.physics import PhysicsWorld, substeps_for
 from sim.sensors import RangeSensors
 from sim.track import build_track
-
-BACKWARD = 3
-
 
 @dataclass
 class StepResult:
@@ -27,6 +24,20 @@ class StepResult:
     far: np.ndarray  # (N,) bool: every range sensor reads at least far_distance_m
     reward: np.ndarray  # (N,) float64
     progress_delta: np.ndarray  # (N,) metres along the centre line this step, signed
+    paper_reward: np.ndarray  # (N,) the reward without the progress payment: the paper's score
+
+
+def is_far(ranges: np.ndarray, config: RewardConfig) -> np.ndarray:
+    """Every beam reads at least far_distance_m; judged on float32 readings, as sent on the wire."""
+    return (np.asarray(ranges, dtype=np.float32) >= np.float32(config.far_distance_m)).all(axis=-1)
+
+
+def rewards(config: RewardConfig, far, backward, collided, progress_delta) -> tuple[np.ndarray, np.ndarray]:
+    """(reward, paper reward): the paper's terms added, -20 alone on collision, plus the progress payment."""
+    paper = np.where(far, config.far, config.otherwise) + np.where(backward, config.backward, 0.0)
+    paper = np.where(collided, config.collision, paper)
+    reward = np.where(collided, paper, paper + config.progress_per_m * np.asarray(progress_delta))
+    return reward, paper
 
 
 class Simulation:
@@ -86,8 +97,15 @@ class Simulation:
         return ranges
 
     def step(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
+        """One control period with each robot doing action ``actions[i]`` (0..3)."""
+        v, w = self.actions[actions].T
+        return self.step_velocities(v, w, rngs)
+
+    def step_velocities(self, v: np.ndarray, w: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
+        """One control period holding linear ``v`` and angular ``w`` (any twist, as from cmd_vel)."""
         cfg = self.config
-        v, w = self.actions[actions].T.copy()
+        v, w = np.array(v, dtype=np.float64), np.array(w, dtype=np.float64)
+        backward = v < 0
         if cfg.noise.wheel_speed_std > 0:
             for i in range(self.num_robots):
                 v[i], w[i] = self._noisy(v[i], w[i], rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2))
@@ -96,12 +114,28 @@ class Simulation:
         self.ranges = self._read_ranges(np.arange(self.num_robots), rngs)
         delta = self.advance_progress(self._poses)
         self.episode_steps += 1
+        far = is_far(self.ranges, cfg.reward)
+        reward, paper = rewards(cfg.reward, far, backward, collided, delta)
+        return StepResult(collided, far, reward, delta, paper)
 
-        far = (self.ranges >= cfg.reward.far_distance_m).all(axis=1)
-        rc = cfg.reward
-        reward = np.where(far, rc.far, rc.otherwise) + np.where(actions == BACKWARD, rc.backward, 0.0)
-        reward = np.where(collided, rc.collision, reward + rc.progress_per_m * delta)
-        return StepResult(collided, far, reward, delta)
+    def snapshot(self) -> dict:
+        """Everything that, with the robots' poses, decides what happens next (for checkpoints)."""
+        return {
+            "poses": self._poses.copy(),
+            "track_index": self.track_index.copy(),
+            "progress": self.progress.copy(),
+            "episode_steps": self.episode_steps.copy(),
+            "ranges": self.ranges.copy(),
+        }
+
+    def restore(self, snapshot: dict) -> None:
+        for i, pose in enumerate(snapshot["poses"]):
+            self.physics.place(i, *pose)
+        self._poses = np.array(snapshot["poses"], dtype=np.float64)
+        self.track_index = np.array(snapshot["track_index"], dtype=np.intp)
+        self.progress = np.array(snapshot["progress"], dtype=np.float64)
+        self.episode_steps = np.array(snapshot["episode_steps"], dtype=np.int64)
+        self.ranges = np.array(snapshot["ranges"], dtype=np.float64)
 
     def advance_progress(self, poses: np.ndarray) -> np.ndarray:
         """Move each robot's place on the centre line to ``poses``; the signed metres gained."""
@@ -143,5 +177,6 @@ class Simulation:
                 collision=bool(result.collided[i]),
                 far=bool(result.far[i]),
                 progress_delta=float(result.progress_delta[i]),
+                paper_reward=float(result.paper_reward[i]),
             )
         return info

@@ -53,6 +53,10 @@ class RoadEnv(gym.Env):
         self._trail: list[np.ndarray] = []
         self._map: np.ndarray | None = None
 
+    @property
+    def track_length(self) -> float:
+        return self.sim.track.length
+
     def _observation(self) -> dict[str, np.ndarray]:
         return {"camera": self.sim.images([self.np_random])[0], "range": self.sim.ranges[0].astype(np.float32)}
 
@@ -65,7 +69,12 @@ class RoadEnv(gym.Env):
     def step(self, action):
         if not self.action_space.contains(action):
             raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
-        result = self.sim.step(np.array([int(action)]), [self.np_random])
+        linear, angular = self.sim.actions[int(action)]
+        return self.step_twist(linear, angular)
+
+    def step_twist(self, linear: float, angular: float):
+        """One control period holding any twist (m/s, rad/s), as ``cmd_vel`` carries; returns what step does."""
+        result = self.sim.step_velocities(np.array([linear]), np.array([angular]), [self.np_random])
         self._trail.append(self.sim.poses()[0].copy())
         terminated = bool(result.collided[0])
         truncated = bool(self.sim.episode_steps[0] >= self.config.max_episode_steps) and not terminated

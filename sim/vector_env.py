@@ -56,6 +56,15 @@ class VectorRoadEnv(gym.vector.VectorEnv):
             self.sim.restart(i, self.rngs[i])
         return self._observations(), self._infos()
 
+    def get_state(self) -> dict:
+        """The envs' full state, to continue exactly where they were (checkpoints)."""
+        return {"sim": self.sim.snapshot(), "rngs": [rng.bit_generator.state for rng in self.rngs]}
+
+    def set_state(self, state: dict) -> None:
+        self.sim.restore(state["sim"])
+        for rng, rng_state in zip(self.rngs, state["rngs"]):
+            rng.bit_generator.state = rng_state
+
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if actions.min() < 0 or actions.max() > 3:
@@ -65,7 +74,7 @@ class VectorRoadEnv(gym.vector.VectorEnv):
         truncated = (self.sim.episode_steps >= self.config.max_episode_steps) & ~terminated
         observations = self._observations()
         infos = self._infos()
-        infos.update(collision=result.collided, far=result.far, progress_delta=result.progress_delta)
+        infos.update(collision=result.collided, far=result.far, progress_delta=result.progress_delta, paper_reward=result.paper_reward)
         done = np.flatnonzero(terminated | truncated)
         if len(done):
             final_obs = np.full(self.num_envs, None, dtype=object)

@@ -1,0 +1,147 @@
+"""The learner's configuration and its two presets: ``paper`` and ``fast``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from agent.preprocess import ObservationConfig
+from robot_bridge.tomlconfig import check, from_dict, to_dict
+from sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    """Epsilon-greedy: constant (the paper: 0.2) or linear from ``start`` to ``end``."""
+
+    schedule: Literal["constant", "linear"] = "constant"
+    epsilon: float = 0.2
+    start: float = 1.0
+    end: float = 0.05
+    decay_steps: int = 20_000
+
+    def validate(self, path: str) -> None:
+        for name in ("epsilon", "start", "end"):
+            value = getattr(self, name)
+            check(0.0 <= value <= 1.0, f"{path}.{name}", f"must be in [0, 1], got {value}")
+        check(self.decay_steps >= 1, f"{path}.decay_steps", f"must be at least 1, got {self.decay_steps}")
+
+    def at(self, step: int) -> float:
+        if self.schedule == "constant":
+            return self.epsilon
+        fraction = min(1.0, step / self.decay_steps)
+        return self.start + fraction * (self.end - self.start)
+
+
+@dataclass(frozen=True)
+class BestTargetConfig:
+    """The paper's modification: restore the best target network when an evaluation collapses.
+
+    ``best-fraction``: an evaluation collapses when its score is below the best so far minus
+    ``(1 - ratio) * |best|``, i.e. below ``ratio * best`` for a positive best. ``previous-fraction``
+    compares with the previous evaluation instead of the best.
+    """
+
+    rule: Literal["best-fraction", "previous-fraction"] = "best-fraction"
+    ratio: float = 0.3
+    restore_online: bool = False
+
+    def validate(self, path: str) -> None:
+        check(0.0 < self.ratio < 1.0, f"{path}.ratio", f"must be in (0, 1), got {self.ratio}")
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    method: Literal["original", "best-target"] = "best-target"
+    gamma: float = 0.99
+    batch_size: int = 32
+    buffer_size: int = 100_000
+    learning_starts: int = 10_000  # env steps of collection before the first update
+    updates_per_step: float = 1.0  # learning updates per env step (summed over envs)
+    target_update_interval: int = 1000  # C, in learning updates
+    loss: Literal["squared", "huber"] = "squared"
+    double_dqn: bool = False
+    optimizer: Literal["adam", "rmsprop", "sgd"] = "adam"
+    learning_rate: float = 2.5e-4
+    max_grad_norm: float = 10.0  # 0 turns clipping off
+    best_target: BestTargetConfig = field(default_factory=BestTargetConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+
+    def validate(self, path: str) -> None:
+        check(0.0 <= self.gamma <= 1.0, f"{path}.gamma", f"must be in [0, 1], got {self.gamma}")
+        check(self.batch_size >= 1, f"{path}.batch_size", f"must be at least 1, got {self.batch_size}")
+        check(self.buffer_size >= 100, f"{path}.buffer_size", f"must be at least 100, got {self.buffer_size}")
+        check(self.learning_starts >= self.batch_size, f"{path}.learning_starts", "must be at least the batch size")
+        check(self.updates_per_step > 0, f"{path}.updates_per_step", f"must be positive, got {self.updates_per_step}")
+        check(self.target_update_interval >= 1, f"{path}.target_update_interval", "must be at least 1")
+        check(self.learning_rate > 0, f"{path}.learning_rate", f"must be positive, got {self.learning_rate}")
+        check(self.max_grad_norm >= 0, f"{path}.max_grad_norm", f"must be zero or positive, got {self.max_grad_norm}")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """The paper's test run: every ``interval`` learning updates, ``steps`` steps on its own env."""
+
+    interval: int = 5000
+    steps: int = 5000
+    epsilon: float = 0.0
+    seed: int = 12345
+
+    def validate(self, path: str) -> None:
+        check(self.interval >= 1, f"{path}.interval", f"must be at least 1, got {self.interval}")
+        check(self.steps >= 1, f"{path}.steps", f"must be at least 1, got {self.steps}")
+        check(0.0 <= self.epsilon <= 1.0, f"{path}.epsilon", f"must be in [0, 1], got {self.epsilon}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    preset: str = "paper"
+    seed: int = 0
+    total_steps: int = 500_000  # env steps, summed over envs
+    num_envs: int = 1
+    max_minutes: float = 0.0  # stop after this much wall time; 0 for no limit
+    checkpoint_replay: bool = False  # save the replay buffer with each checkpoint (exact resume)
+    sim: SimConfig = field(default_factory=SimConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+
+    def validate(self, path: str) -> None:
+        check(self.total_steps >= 1, f"{path}.total_steps", f"must be at least 1, got {self.total_steps}")
+        check(1 <= self.num_envs <= 256, f"{path}.num_envs", f"must be in [1, 256], got {self.num_envs}")
+        check(self.max_minutes >= 0, f"{path}.max_minutes", f"must be zero or positive, got {self.max_minutes}")
+
+
+def _fast() -> dict[str, Any]:
+    return {
+        "preset": "fast",
+        "total_steps": 300_000,
+        "num_envs": 8,
+        "sim": {"reward": {"progress_per_m": 100.0}},
+        "dqn": {
+            "learning_starts": 2000,
+            "updates_per_step": 0.25,
+            "target_update_interval": 500,
+            "loss": "huber",
+            "double_dqn": True,
+            "learning_rate": 5e-4,
+            "exploration": {"schedule": "linear", "start": 1.0, "end": 0.05, "decay_steps": 30_000},
+        },
+        "evaluation": {"interval": 2500, "steps": 5000},
+    }
+
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": {"preset": "paper"}, "fast": _fast()}
+
+
+def preset(name: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """A preset with ``overrides`` (nested, as from a TOML file) applied on top."""
+    from robot_bridge.tomlconfig import ConfigError, merge
+
+    if name not in PRESETS:
+        raise ConfigError(f"preset: unknown preset {name!r} (known: {', '.join(PRESETS)})")
+    return from_dict(TrainConfig, merge(PRESETS[name], overrides or {}))
+
+
+def config_dict(config: TrainConfig) -> dict[str, Any]:
+    return to_dict(config)

@@ -1,0 +1,167 @@
+"""DQN: the online and target Q-networks, the TD update, and the best-target snapshot.
+
+``method = "original"`` is the DQN of Mnih et al.; ``"best-target"`` adds the paper's rule
+(agent.best_target): after each evaluation, the online network that scored best so far is
+kept, and when a score collapses, the target network is replaced by it.
+"""
+
+from __future__ import annotations
+
+import copy
+from contextlib import nullcontext
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from agent.best_target import BestTargetRule, Decision
+from agent.config import DQNConfig
+from agent.network import QNetwork
+from agent.replay import Batch
+from robot_bridge.errors import UserError
+
+
+def td_targets(rewards, terminals, next_q_target, gamma: float, next_q_online=None):
+    """y = r for terminal transitions, else r + gamma * Q_target(s', a*) with a* = argmax of
+    Q_target (DQN) or of Q_online (Double DQN, when ``next_q_online`` is given)."""
+    if next_q_online is None:
+        best_next = next_q_target.max(dim=1).values
+    else:
+        best_next = next_q_target.gather(1, next_q_online.argmax(dim=1, keepdim=True)).squeeze(1)
+    return rewards + gamma * (1.0 - terminals) * best_next
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda was asked for, but torch sees no CUDA GPU")
+    return device
+
+
+def cpu_has_amx() -> bool:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return "amx_bf16" in cpuinfo.read(1 << 16)
+    except OSError:
+        return False
+
+
+class DQN:
+    def __init__(self, config: DQNConfig, input_shape: tuple[int, int, int], device: torch.device, bf16: bool | None = None):
+        self.config = config
+        self.device = device
+        self.online = QNetwork(*input_shape).to(device)
+        self.target = copy.deepcopy(self.online)
+        self.target.requires_grad_(False)
+        # CPU fast path: NHWC convolutions in bf16 on AMX; elsewhere fp32 (CUDA: TF32 matmuls).
+        self.bf16 = (device.type == "cpu" and cpu_has_amx()) if bf16 is None else bf16
+        self.memory_format = torch.channels_last if device.type == "cpu" else torch.contiguous_format
+        self.online.to(memory_format=self.memory_format)
+        self.target.to(memory_format=self.memory_format)
+        if device.type == "cuda":
+            torch.backends.cudnn.benchmark = True
+            torch.backends.cuda.matmul.allow_tf32 = True
+            torch.backends.cudnn.allow_tf32 = True
+        params = self.online.parameters()
+        if config.optimizer == "adam":
+            self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=1.5e-4)
+        elif config.optimizer == "rmsprop":
+            self.optimizer = torch.optim.RMSprop(params, lr=config.learning_rate, alpha=0.95, eps=0.01)
+        else:
+            self.optimizer = torch.optim.SGD(params, lr=config.learning_rate)
+        self.rule = BestTargetRule(config.best_target)
+        self.best_state: dict[str, torch.Tensor] | None = None
+        self.updates = 0
+        self.restores = 0
+
+    def _autocast(self):
+        if self.bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return nullcontext()
+
+    def _tensor(self, frames: np.ndarray) -> torch.Tensor:
+        tensor = torch.from_numpy(frames).to(self.device, non_blocking=True)
+        return tensor.contiguous(memory_format=self.memory_format)
+
+    @torch.no_grad()
+    def q_values(self, frames: np.ndarray) -> torch.Tensor:
+        with self._autocast():
+            return self.online(self._tensor(frames))
+
+    def act(self, frames: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+        """Epsilon-greedy actions for a batch of stacked frames, in one forward pass."""
+        greedy = self.q_values(frames).argmax(dim=1).cpu().numpy()
+        explore = rng.random(len(frames)) < epsilon
+        return np.where(explore, rng.integers(0, 4, len(frames)), greedy)
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        obs, next_obs = self._tensor(batch.observations), self._tensor(batch.next_observations)
+        actions = torch.from_numpy(batch.actions).to(self.device).unsqueeze(1)
+        rewards = torch.from_numpy(batch.rewards).to(self.device)
+        terminals = torch.from_numpy(batch.terminals).to(self.device)
+        with self._autocast():
+            if self.config.double_dqn:
+                q_all = self.online(torch.cat([obs, next_obs]))
+                q, next_online = q_all[: len(obs)], q_all[len(obs) :].detach()
+            else:
+                q, next_online = self.online(obs), None
+            with torch.no_grad():
+                next_target = self.target(next_obs)
+        q = q.gather(1, actions).squeeze(1)
+        y = td_targets(rewards, terminals, next_target, self.config.gamma, next_online)
+        if self.config.loss == "huber":
+            return F.smooth_l1_loss(q, y)
+        return F.mse_loss(q, y)
+
+    def update(self, batch: Batch) -> torch.Tensor:
+        """One gradient step; returns the loss as a tensor (no host sync)."""
+        loss = self.loss(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.config.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        if self.updates % self.config.target_update_interval == 0:
+            self.sync_target()
+        return loss.detach()
+
+    def sync_target(self) -> None:
+        self.target.load_state_dict(self.online.state_dict())
+
+    def after_evaluation(self, score: float) -> Decision:
+        """Apply the best-target rule (``best-target`` method only) to an evaluation's score."""
+        decision = self.rule.decide(score)
+        if decision == "new-best":
+            self.best_state = {k: v.detach().clone() for k, v in self.online.state_dict().items()}
+        elif decision == "restore" and self.config.method == "best-target" and self.best_state is not None:
+            self.target.load_state_dict(self.best_state)
+            if self.config.best_target.restore_online:
+                self.online.load_state_dict(self.best_state)
+            self.restores += 1
+            return decision
+        return "keep" if decision == "restore" else decision
+
+    def state_dict(self) -> dict:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "best_target": self.best_state,
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+            "restores": self.restores,
+            "best_score": self.rule.best_score,
+            "previous_score": self.rule.previous_score,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.best_state = state["best_target"]
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = state["updates"]
+        self.restores = state["restores"]
+        self.rule.best_score = state["best_score"]
+        self.rule.previous_score = state["previous_score"]

@@ -1,0 +1,51 @@
+"""A Q-function as a policy for one robot: camera in, action out."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import torch
+
+from agent.config import TrainConfig
+from agent.network import QNetwork
+from agent.preprocess import FrameStack, Preprocessor
+
+QValues = Callable[[np.ndarray], torch.Tensor]  # (N, k, h, w) uint8 frames -> (N, 4) Q-values
+
+
+class TorchPolicy:
+    def __init__(self, config: TrainConfig, q_values: QValues, epsilon: float = 0.0, seed: int = 0):
+        self.preprocess = Preprocessor(config.observation, config.sim.image_shape)
+        self.frames = FrameStack(1, config.observation.frame_stack, self.preprocess.frame_shape)
+        self.q_values = q_values
+        self.epsilon = epsilon
+        self.rng = np.random.default_rng(seed)
+        self._fresh = True
+
+    @classmethod
+    def from_state(cls, config: TrainConfig, state: dict, device: str = "cpu", epsilon: float = 0.0) -> "TorchPolicy":
+        frame_shape = Preprocessor(config.observation, config.sim.image_shape).frame_shape
+        network = QNetwork(config.observation.frame_stack, *frame_shape)
+        network.load_state_dict(state)
+        network.to(device).eval()
+
+        @torch.no_grad()
+        def q_values(frames: np.ndarray) -> torch.Tensor:
+            return network(torch.from_numpy(frames).to(device))
+
+        return cls(config, q_values, epsilon)
+
+    def reset(self) -> None:
+        self._fresh = True
+
+    def __call__(self, observation: dict[str, np.ndarray]) -> int:
+        frame = self.preprocess(observation["camera"][None])
+        if self._fresh:
+            self.frames.reset(frame)
+            self._fresh = False
+        else:
+            self.frames.push(frame)
+        if self.epsilon > 0 and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(4))
+        return int(self.q_values(self.frames.stack).argmax(dim=1).item())

@@ -1,0 +1,67 @@
+"""The observation pipeline, numpy only: training and the robot runtime share it unchanged.
+
+Camera RGB -> gray (ITU-R BT.601 weights, integer arithmetic) -> resized to the model's input
+if it differs -> the last ``k`` frames stacked, uint8 (N, k, H, W). A new episode's stack
+starts as k copies of its first frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from robot_bridge.tomlconfig import check
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    frame_stack: int = 4
+    height: int = 0  # model input size; 0 keeps the camera's
+    width: int = 0
+
+    def validate(self, path: str) -> None:
+        check(self.frame_stack >= 1, f"{path}.frame_stack", f"must be at least 1, got {self.frame_stack}")
+        check(self.height >= 0 and self.width >= 0, f"{path}.height", "sizes must be zero (camera size) or positive")
+        check((self.height == 0) == (self.width == 0), f"{path}.width", "set both height and width, or neither")
+
+
+def to_gray(rgb: np.ndarray) -> np.ndarray:
+    """(..., H, W, 3) uint8 RGB to (..., H, W) uint8 gray."""
+    weighted = rgb[..., 0] * np.uint16(77) + rgb[..., 1] * np.uint16(150) + rgb[..., 2] * np.uint16(29)
+    return (weighted >> 8).astype(np.uint8)
+
+
+class Preprocessor:
+    """Turns camera images into model frames of ``frame_shape``."""
+
+    def __init__(self, config: ObservationConfig, image_shape: tuple[int, int, int]):
+        self.config = config
+        self.image_shape = tuple(image_shape)
+        self.frame_shape = (config.height, config.width) if config.height else tuple(image_shape[:2])
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 -> (N, h, w) uint8."""
+        gray = to_gray(images)
+        if gray.shape[1:] == self.frame_shape:
+            return gray
+        h, w = self.frame_shape
+        return np.stack([cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA) for g in gray])
+
+
+class FrameStack:
+    """The last k frames of each of N streams, oldest first: ``stack`` is (N, k, h, w) uint8."""
+
+    def __init__(self, num_streams: int, frame_stack: int, frame_shape: tuple[int, int]):
+        self.stack = np.zeros((num_streams, frame_stack, *frame_shape), np.uint8)
+
+    def reset(self, frames: np.ndarray, streams: np.ndarray | None = None) -> None:
+        """Start streams over (all by default): each stack becomes k copies of its frame."""
+        index = slice(None) if streams is None else streams
+        self.stack[index] = frames[:, None]
+
+    def push(self, frames: np.ndarray) -> None:
+        """Append one frame to every stream, dropping the oldest."""
+        self.stack[:, :-1] = self.stack[:, 1:]
+        self.stack[:, -1] = frames

@@ -1,0 +1,125 @@
+"""Learner throughput: env steps/s and updates/s for the paper and fast presets, against
+stable-baselines3's DQN with the same network on the same env, in the same run.
+
+All runs learn from the first few dozen steps, so the figures are the steady state of
+acting + learning (no evaluations inside the timed part). Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
+
+QUIET = {"evaluation": {"interval": 10**9}}
+
+
+def ours(preset_name: str, steps: int, device: str) -> dict:
+    from agent.config import preset
+    from agent.train import train
+
+    config = preset(preset_name, {"total_steps": steps, "dqn": {"learning_starts": 64, "buffer_size": 20_000}, **QUIET})
+    with tempfile.TemporaryDirectory() as run_dir:
+        result = train(config, Path(run_dir) / "run", device=device, show_progress=False)
+    return {"env_steps_per_s": round(result.env_steps_per_s, 1), "updates_per_s": round(result.updates_per_s, 1)}
+
+
+def update_latency_ms(bf16: bool, repeats: int = 50) -> float:
+    import torch
+
+    from agent.config import DQNConfig
+    from agent.dqn import DQN
+    from agent.replay import Batch
+
+    agent = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=bf16)
+    if not bf16:  # the plain baseline: NCHW fp32
+        agent.memory_format = torch.contiguous_format
+        agent.online.to(memory_format=torch.contiguous_format)
+        agent.target.to(memory_format=torch.contiguous_format)
+    rng = np.random.default_rng(0)
+    batch = Batch(
+        rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8), rng.integers(0, 4, 32), rng.random(32, dtype=np.float32),
+        np.zeros(32, np.float32), rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8),
+    )  # fmt: skip
+    for _ in range(10):
+        agent.update(batch)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        agent.update(batch)
+    return 1000 * (time.perf_counter() - start) / repeats
+
+
+def stable_baselines3(steps: int) -> dict:
+    import gymnasium as gym
+    import torch
+    from gymnasium.wrappers import FrameStackObservation
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    from agent.network import QNetwork
+    from agent.preprocess import to_gray
+    from sim import RoadEnv
+
+    class Gray(gym.ObservationWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            h, w, _ = env.observation_space["camera"].shape
+            self.observation_space = gym.spaces.Box(0, 255, (h, w), np.uint8)
+
+        def observation(self, observation):
+            return to_gray(observation["camera"])
+
+    class PaperFeatures(BaseFeaturesExtractor):
+        """The paper's CNN up to its 256-unit layer; SB3 adds the 4-way output layer."""
+
+        def __init__(self, observation_space):
+            super().__init__(observation_space, features_dim=256)
+            network = QNetwork(*observation_space.shape)
+            self.body = torch.nn.Sequential(network.features, network.head[0], network.head[1])
+
+        def forward(self, observations):
+            return self.body(observations)
+
+    env = FrameStackObservation(Gray(RoadEnv()), 4)
+    model = DQN(
+        "CnnPolicy", env, buffer_size=20_000, learning_starts=64, batch_size=32, gamma=0.99, train_freq=1, gradient_steps=1,
+        target_update_interval=1000, exploration_initial_eps=0.2, exploration_final_eps=0.2, learning_rate=2.5e-4,
+        policy_kwargs={"features_extractor_class": PaperFeatures, "net_arch": []}, seed=0, device="cpu",
+    )  # fmt: skip
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    seconds = time.perf_counter() - start
+    return {"env_steps_per_s": round(steps / seconds, 1), "updates_per_s": round((steps - 64) / seconds, 1)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--paper-steps", type=int, default=1500)
+    parser.add_argument("--fast-steps", type=int, default=6000)
+    parser.add_argument("--sb3-steps", type=int, default=600, help="0 to skip stable-baselines3")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(len(__import__("os").sched_getaffinity(0)))
+    result: dict = {"bench": "learner_throughput", **describe(), "torch": torch.__version__}
+    result["update_ms_fp32_nchw"] = round(update_latency_ms(bf16=False), 2)
+    result["update_ms_bf16_channels_last"] = round(update_latency_ms(bf16=True), 2)
+    result["paper"] = ours("paper", args.paper_steps, args.device)
+    result["fast"] = ours("fast", args.fast_steps, args.device)
+    if args.sb3_steps:
+        result["sb3_paper_settings"] = stable_baselines3(args.sb3_steps)
+        result["paper_vs_sb3"] = round(result["paper"]["env_steps_per_s"] / result["sb3_paper_settings"]["env_steps_per_s"], 2)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

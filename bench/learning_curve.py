@@ -1,0 +1,87 @@
+"""Does the fast preset learn to drive, and how fast? Several seeds, each on a wall-time budget.
+
+The bar: one evaluation of 5,000 steps with at least 90 % far steps, at most 2 collisions per
+1,000 steps and at least 50 m of forward progress along the road. Prints one JSON line per
+seed and a summary line; writes the curves to a PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
+
+
+def meets_bar(row: dict) -> bool:
+    return float(row["far_fraction"]) >= 0.9 and float(row["collisions_per_1000"]) <= 2.0 and float(row["progress_m"]) >= 50.0
+
+
+def plot(runs: dict[int, list[dict]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for seed, rows in runs.items():
+        t = [float(r["wall_s"]) / 60 for r in rows]
+        axes[0].plot(t, [float(r["paper_score"]) for r in rows], marker=".", label=f"seed {seed}")
+        axes[1].plot(t, [100 * float(r["far_fraction"]) for r in rows], marker=".")
+        axes[2].plot(t, [float(r["progress_m"]) for r in rows], marker=".")
+    axes[0].set_ylabel("paper score (5,000-step evaluation)")
+    axes[1].set_ylabel("far steps (%)")
+    axes[1].axhline(90, color="gray", ls="--")
+    axes[2].set_ylabel("progress along the road (m)")
+    axes[2].axhline(50, color="gray", ls="--")
+    for ax in axes:
+        ax.set_xlabel("wall time (min)")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.suptitle("fast preset: evaluations during training, one 2-core CPU")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--minutes", type=float, default=10.0, help="wall-time budget per seed")
+    parser.add_argument("--out", default="runs/learning-curve", help="folder for the runs")
+    parser.add_argument("--png", default="docs/img/fast_preset_learning.png")
+    parser.add_argument("--device", default="auto")
+    args = parser.parse_args()
+
+    from agent.config import preset
+    from agent.train import train
+
+    runs: dict[int, list[dict]] = {}
+    reached = 0
+    for seed in args.seeds:
+        run_dir = Path(args.out) / f"seed{seed}"
+        config = preset("fast", {"seed": seed, "max_minutes": args.minutes})
+        result = train(config, run_dir, device=args.device, resume=(run_dir / "checkpoint.pt").exists(), show_progress=False)
+        with open(run_dir / "evals.csv") as f:
+            rows = list(csv.DictReader(f))
+        runs[seed] = rows
+        first = next((r for r in rows if meets_bar(r)), None)
+        reached += first is not None
+        best = max(rows, key=lambda r: float(r["paper_score"])) if rows else {}
+        print(json.dumps({
+            "bench": "learning_curve", "seed": seed, "minutes": args.minutes,
+            "bar_reached_s": float(first["wall_s"]) if first else None,
+            "bar_eval": {k: first[k] for k in ("far_fraction", "collisions_per_1000", "progress_m", "laps")} if first else None,
+            "best_paper_score": float(best.get("paper_score", "nan")), "env_steps": result.env_steps,
+            "env_steps_per_s": round(result.env_steps_per_s, 1), "updates_per_s": round(result.updates_per_s, 1),
+        }), flush=True)  # fmt: skip
+    Path(args.png).parent.mkdir(parents=True, exist_ok=True)
+    plot(runs, Path(args.png))
+    print(json.dumps({"bench": "learning_curve", "summary": f"{reached}/{len(args.seeds)} seeds reached the bar", **describe(), "png": args.png}))
+
+
+if __name__ == "__main__":
+    main()

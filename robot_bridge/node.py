@@ -1,0 +1,126 @@
+"""What every zenoh node here shares: an inbox fed by callbacks, publishers, counters.
+
+Callbacks only copy a sample's bytes into the inbox; the node's own loop decodes and acts,
+so no zenoh call ever runs inside a callback. Publishers are declared once and reused.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+
+from robot_bridge import protocol
+from robot_bridge.protocol import Keys, Meta, ProtocolError
+
+
+@dataclass
+class Incoming:
+    topic: str  # the name the node gave the subscription: "cmd_vel", "estop", "reset", ...
+    payload: bytes
+    encoding: str
+    attachment: bytes | None
+    query: object = None  # for queries: the zenoh Query, to reply to from the loop
+
+
+class Inbox:
+    def __init__(self, maxsize: int = 8192):
+        self.queue: queue.Queue[Incoming] = queue.Queue(maxsize)
+        self.overflow = 0
+
+    def subscriber(self, topic: str | None):
+        """A callback that queues samples as ``topic`` (None: the sample's own key)."""
+
+        def on_sample(sample) -> None:
+            attachment = sample.attachment
+            name = str(sample.key_expr) if topic is None else topic
+            self._put(Incoming(name, sample.payload.to_bytes(), str(sample.encoding), None if attachment is None else attachment.to_bytes()))
+
+        return on_sample
+
+    def queryable(self, topic: str):
+        def on_query(query) -> None:
+            payload, attachment = query.payload, query.attachment
+            encoding = query.encoding
+            self._put(
+                Incoming(
+                    topic, b"" if payload is None else payload.to_bytes(), "" if encoding is None else str(encoding),
+                    None if attachment is None else attachment.to_bytes(), query,
+                )
+            )  # fmt: skip
+
+        return on_query
+
+    def _put(self, item: Incoming) -> None:
+        try:
+            self.queue.put_nowait(item)
+        except queue.Full:
+            self.overflow += 1
+
+    def get(self, timeout: float) -> Incoming | None:
+        try:
+            return self.queue.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+
+
+@dataclass
+class Counters:
+    rejected: int = 0  # malformed: wrong type, size, encoding, garbage
+    out_of_order: int = 0
+    stale: int = 0
+    overflow: int = 0
+    last_reject: str = ""
+    by_topic: dict = field(default_factory=dict)
+
+    def reject(self, topic: str, error: Exception) -> None:
+        self.rejected += 1
+        self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
+        self.last_reject = f"{topic}: {error}"
+
+
+class Publishers:
+    """One declared publisher per topic, each with its CDR encoding."""
+
+    def __init__(self, session, keys: Keys, topics: tuple[str, ...]):
+        import zenoh
+
+        self.publishers = {
+            topic: session.declare_publisher(getattr(keys, topic), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[topic])))
+            for topic in topics
+        }
+
+    def put(self, topic: str, message: object, meta: Meta) -> int:
+        payload, _ = protocol.encode(message)
+        self.publishers[topic].put(payload, attachment=protocol.pack_meta(meta.seq, meta.stamp_ns))
+        return len(payload)
+
+    def undeclare(self) -> None:
+        for publisher in self.publishers.values():
+            publisher.undeclare()
+
+
+def decode_incoming(item: Incoming, topic_type: str, counters: Counters) -> tuple[object, Meta] | None:
+    """The message and its meta, or None (counted as a reject) if the sample is malformed."""
+    try:
+        meta = protocol.unpack_meta(item.attachment)
+        return protocol.decode(item.payload, item.encoding, topic_type), meta
+    except ProtocolError as error:
+        counters.reject(item.topic, error)
+        return None
+
+
+class StatusLine:
+    """A line on stderr every ``every_s`` seconds."""
+
+    def __init__(self, name: str, every_s: float = 5.0, stream=sys.stderr):
+        self.name, self.every_s, self.stream = name, every_s, stream
+        self.last = time.monotonic()
+
+    def due(self) -> bool:
+        return self.every_s > 0 and time.monotonic() - self.last >= self.every_s
+
+    def print(self, text: str) -> None:
+        self.last = time.monotonic()
+        print(f"{self.name}: {text}", file=self.stream, flush=True)

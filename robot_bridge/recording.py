@@ -1,0 +1,125 @@
+"""MCAP recording and replay of a namespace, as ROS 2 bags (profile ``ros2``, CDR messages with
+their ``ros2msg`` schemas), so Foxglove Studio and the ROS 2 tools open them.
+
+Samples are written as they arrived, bytes unchanged: topic ``/<key>``, log time = arrival,
+publish time = the sender's stamp, sequence = the sender's sequence number. Replay publishes
+them again on the same keys with the original spacing in time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from robot_bridge import protocol
+from robot_bridge.errors import UserError
+from robot_bridge.node import Inbox
+from robot_bridge.protocol import Keys
+
+
+@dataclass
+class RecordStats:
+    messages: int = 0
+    skipped: int = 0  # not CDR of a known type
+    bytes: int = 0
+
+
+def _schema_text(msgtype: str) -> bytes:
+    text, _ = protocol.typestore().generate_msgdef(msgtype, ros_version=2)
+    return text.encode()
+
+
+class Recorder:
+    """Subscribes to ``<ns>/**`` and writes what arrives to an MCAP file."""
+
+    def __init__(self, session, keys: Keys, path: str | Path):
+        from mcap.writer import Writer
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self.writer = Writer(self._file)
+        self.writer.start(profile="ros2", library="dqnbot")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.stats = RecordStats()
+        self.inbox = Inbox(maxsize=65536)
+        self.subscriber = session.declare_subscriber(keys.all, self.inbox.subscriber(None))
+
+    def drain(self, timeout: float = 0.05) -> int:
+        """Write everything waiting (blocking up to ``timeout`` for the first sample)."""
+        written = 0
+        item = self.inbox.get(timeout)
+        while item is not None:
+            self._write(item)
+            written += 1
+            item = self.inbox.get(0.0)
+        return written
+
+    def _write(self, item) -> None:
+        encoding, _, msgtype = item.encoding.partition(";")
+        if encoding != "application/cdr" or msgtype not in protocol.typestore().types:
+            self.stats.skipped += 1
+            return
+        if msgtype not in self.schemas:
+            self.schemas[msgtype] = self.writer.register_schema(msgtype, "ros2msg", _schema_text(msgtype))
+        topic = "/" + item.topic
+        if topic not in self.channels:
+            self.channels[topic] = self.writer.register_channel(topic, "cdr", self.schemas[msgtype])
+        received = time.time_ns()
+        try:
+            meta = protocol.unpack_meta(item.attachment)
+            stamp, sequence = meta.stamp_ns, meta.seq & 0xFFFFFFFF
+        except protocol.ProtocolError:
+            stamp, sequence = received, 0
+        self.writer.add_message(self.channels[topic], log_time=received, data=item.payload, publish_time=stamp, sequence=sequence)
+        self.stats.messages += 1
+        self.stats.bytes += len(item.payload)
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+        self.drain(0.0)
+        self.writer.finish()
+        self._file.close()
+
+
+def replay(session, path: str | Path, speed: float = 1.0, namespace: tuple[str, str] | None = None, should_stop=lambda: False) -> int:
+    """Publish an MCAP file's messages again, spaced as recorded; returns how many were sent.
+
+    ``namespace = (old, new)`` moves keys from one robot namespace to another.
+    """
+    import zenoh
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such recording")
+    publishers: dict[str, object] = {}
+    sent = 0
+    start_wall = start_log = None
+    try:
+        with open(path, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+                if should_stop():
+                    break
+                key = channel.topic.lstrip("/")
+                if namespace is not None and (key == namespace[0] or key.startswith(namespace[0] + "/")):
+                    key = namespace[1] + key[len(namespace[0]) :]
+                if key not in publishers:
+                    encoding = zenoh.Encoding(protocol.encoding_for(schema.name)) if schema is not None else None
+                    publishers[key] = session.declare_publisher(key, encoding=encoding)
+                if start_wall is None:
+                    start_wall, start_log = time.monotonic(), message.log_time
+                delay = (message.log_time - start_log) / 1e9 / speed - (time.monotonic() - start_wall)
+                if delay > 0:
+                    time.sleep(delay)
+                publishers[key].put(message.data, attachment=protocol.pack_meta(message.sequence, message.publish_time))
+                sent += 1
+    except McapError as error:
+        raise UserError(f"{path}: not a readable MCAP file ({error})") from None
+    finally:
+        for publisher in publishers.values():
+            publisher.undeclare()
+    return sent

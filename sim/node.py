@@ -1,0 +1,179 @@
+"""``dqnbot sim``: the simulator as a robot node on the wire, like the robot bridge.
+
+Lockstep mode steps one control period per ``cmd_vel`` and publishes the sensors with that
+command's sequence number; a queryable ``<ns>/sim/reset`` starts an episode (seed in, first
+sensors out). Real-time mode runs at 1/T (times ``speedup``), holding the last command until
+the watchdog (``watchdog_periods`` x T without a fresh command) stops the robot, and restarts
+the robot after a collision. Both publish camera, scan, collision, odom and, simulator only,
+the step's progress along the centre line.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_bridge import protocol
+from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
+from robot_bridge.protocol import Keys, Meta
+from sim.config import SimConfig
+from sim.env import RoadEnv
+
+SENSOR_TOPICS = ("camera", "scan", "collision", "odom", "progress")
+
+
+@dataclass
+class NodeStats:
+    steps: int = 0
+    resets: int = 0
+    overruns: int = 0
+    watchdog_stops: int = 0
+
+
+class SimNode:
+    def __init__(self, session, keys: Keys, config: SimConfig, lockstep: bool = True, seed: int | None = None,
+                 speedup: float = 1.0, watchdog_periods: float = 2.5, status_every_s: float = 5.0):  # fmt: skip
+        self.session, self.keys, self.config = session, keys, config
+        self.lockstep, self.speedup, self.seed = lockstep, speedup, seed
+        self.period_s = config.motion.period_s / speedup
+        self.watchdog_s = watchdog_periods * self.period_s
+        self.env = RoadEnv(config)
+        self.inbox = Inbox()
+        self.counters = Counters()
+        self.stats = NodeStats()
+        self.commands = protocol.Freshness()
+        self.estopped = False
+        self.publishers = Publishers(session, keys, SENSOR_TOPICS)
+        self.subscribers = [
+            session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
+            session.declare_subscriber(keys.estop, self.inbox.subscriber("estop")),
+        ]
+        self.queryable = session.declare_queryable(keys.reset, self.inbox.queryable("reset"))
+        self.token = session.liveliness().declare_token(keys.alive("sim"))
+        self.status = StatusLine("dqnbot sim", status_every_s)
+        self.sequencer = protocol.Sequencer()
+        self._command = (0.0, 0.0)
+        self._command_time = -np.inf
+        self._observation, _ = self.env.reset(seed=seed)
+        self._bytes_out = 0
+
+    # --- wire -------------------------------------------------------------------------
+    def _messages(self, observation: dict, info: dict, collided: bool, progress_delta: float, stamp: int) -> dict:
+        x, y, heading = info["pose"]
+        return {
+            "camera": protocol.CameraFrame(observation["camera"], stamp),
+            "scan": protocol.Scan(observation["range"], self.config.ranges.min_m, self.config.ranges.max_m, stamp),
+            "collision": protocol.Flag(collided),
+            "odom": protocol.Odometry(x, y, heading, *self._command, stamp),
+            "progress": protocol.Number(progress_delta),
+        }
+
+    def _publish(self, messages: dict, meta: Meta) -> None:
+        for topic, message in messages.items():
+            self._bytes_out += self.publishers.put(topic, message, meta)
+
+    def _reply_reset(self, item) -> None:
+        seed = None
+        try:
+            request = json.loads(item.payload.decode() or "{}")
+            seed = request.get("seed")
+            if seed is not None and not isinstance(seed, int):
+                raise ValueError("seed must be an integer")
+        except (ValueError, UnicodeDecodeError, AttributeError) as error:
+            self.counters.reject("reset", error)
+            item.query.reply_err(f"bad reset request: {error}")
+            return
+        self._observation, info = self.env.reset(seed=seed)
+        self.commands.restart()
+        self.stats.resets += 1
+        self._command, self._command_time = (0.0, 0.0), -np.inf
+        try:
+            meta = protocol.unpack_meta(item.attachment)
+        except protocol.ProtocolError:
+            meta = Meta(0, protocol.now_ns())
+        for message in self._messages(self._observation, info, False, 0.0, meta.stamp_ns).values():
+            payload, encoding = protocol.encode(message)
+            item.query.reply(self.keys.reset, payload, encoding=encoding, attachment=protocol.pack_meta(meta.seq, meta.stamp_ns))
+
+    def _handle(self, item) -> Meta | None:
+        """Process one inbox item; returns the command's meta when a command was accepted."""
+        if item.topic == "reset":
+            self._reply_reset(item)
+            return None
+        topic_type = protocol.TOPIC_TYPES[item.topic]
+        decoded = decode_incoming(item, topic_type, self.counters)
+        if decoded is None:
+            return None
+        message, meta = decoded
+        if item.topic == "estop":
+            self.estopped = bool(message.value)
+            return None
+        if not self.commands.accept(meta):
+            self.counters.out_of_order = self.commands.out_of_order
+            return None
+        self._command = (message.linear, message.angular)
+        self._command_time = time.monotonic()
+        return meta
+
+    # --- simulation ---------------------------------------------------------------------
+    def _step(self, meta: Meta) -> None:
+        v, w = (0.0, 0.0) if self.estopped else self._command
+        self._observation, _, collided, _, info = self.env.step_twist(v, w)
+        self._publish(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
+        self.stats.steps += 1
+        if collided and not self.lockstep:
+            self._observation, _ = self.env.reset()
+
+    def _status(self, started: float) -> None:
+        rate = self.stats.steps / max(1e-9, time.monotonic() - started)
+        c = self.counters
+        self.status.print(
+            f"{'lockstep' if self.lockstep else 'real-time'} | {self.stats.steps} steps ({rate:.1f}/s), {self.stats.resets} resets | "
+            f"rejected {c.rejected}, out of order {c.out_of_order}, inbox overflow {self.inbox.overflow}"
+            + (f", overruns {self.stats.overruns}" if not self.lockstep else "")
+            + (f", watchdog stops {self.stats.watchdog_stops}" if not self.lockstep else "")
+            + (" | E-STOP" if self.estopped else "")
+        )
+
+    def run(self, max_steps: int | None = None, should_stop=lambda: False) -> NodeStats:
+        started = time.monotonic()
+        next_tick = started + self.period_s
+        watchdog_tripped = False
+        while not should_stop() and (max_steps is None or self.stats.steps < max_steps):
+            if self.status.due():
+                self._status(started)
+            if self.lockstep:
+                item = self.inbox.get(timeout=0.1)
+                if item is not None and (meta := self._handle(item)) is not None:
+                    self._step(meta)
+                continue
+            item = self.inbox.get(timeout=next_tick - time.monotonic())
+            if item is not None:
+                self._handle(item)
+                continue
+            now = time.monotonic()
+            if now - self._command_time > self.watchdog_s:
+                if not watchdog_tripped and np.isfinite(self._command_time):
+                    self.stats.watchdog_stops += 1
+                watchdog_tripped = True
+                self._command = (0.0, 0.0)
+            else:
+                watchdog_tripped = False
+            self.sequencer.seq += 1
+            self._step(Meta(self.sequencer.seq, protocol.now_ns()))
+            next_tick += self.period_s
+            if now - next_tick > self.period_s:
+                self.stats.overruns += 1
+                next_tick = now + self.period_s
+        self._status(started)
+        return self.stats
+
+    def close(self) -> None:
+        self.token.undeclare()
+        self.queryable.undeclare()
+        for subscriber in self.subscribers:
+            subscriber.undeclare()
+        self.publishers.undeclare()

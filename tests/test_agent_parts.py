@@ -1,0 +1,179 @@
+"""The learner's parts, each against hand-worked cases."""
+
+import numpy as np
+import pytest
+import torch
+
+from agent.best_target import BestTargetRule, collapse_threshold
+from agent.config import BestTargetConfig, DQNConfig, ExplorationConfig, preset
+from agent.dqn import DQN, td_targets
+from agent.network import QNetwork
+from agent.preprocess import FrameStack, ObservationConfig, Preprocessor, to_gray
+from agent.replay import ReplayBuffer
+from robot_bridge.tomlconfig import ConfigError
+
+
+def test_td_targets_on_hand_made_transitions():
+    rewards = torch.tensor([10.0, -20.0, 0.0])
+    terminals = torch.tensor([0.0, 1.0, 0.0])
+    next_target = torch.tensor([[1.0, 3.0, 2.0, 0.0], [5.0, 5.0, 5.0, 5.0], [-1.0, -2.0, -3.0, -4.0]])
+    y = td_targets(rewards, terminals, next_target, gamma=0.5)
+    assert y.tolist() == [10.0 + 0.5 * 3.0, -20.0, 0.0 + 0.5 * -1.0]
+    next_online = torch.tensor([[0.0, 0.0, 9.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    double = td_targets(rewards, terminals, next_target, gamma=0.5, next_q_online=next_online)
+    assert double.tolist() == [10.0 + 0.5 * 2.0, -20.0, 0.0 + 0.5 * -4.0]
+
+
+def test_gray_matches_opencv_and_stacks_start_with_copies():
+    import cv2
+
+    rgb = np.random.default_rng(0).integers(0, 256, (2, 30, 50, 3), dtype=np.uint8)
+    expected = np.stack([cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in rgb])
+    assert np.abs(to_gray(rgb).astype(int) - expected).max() <= 1
+    resized = Preprocessor(ObservationConfig(height=15, width=25), (30, 50, 3))(rgb)
+    assert resized.shape == (2, 15, 25)
+    stack = FrameStack(2, 3, (1, 1))
+    stack.reset(np.array([[[1]], [[2]]], np.uint8))
+    stack.push(np.array([[[3]], [[4]]], np.uint8))
+    stack.reset(np.array([[[9]]], np.uint8), np.array([1]))
+    assert stack.stack[:, :, 0, 0].tolist() == [[1, 1, 3], [9, 9, 9]]
+
+
+def _frame(value):
+    return np.full((1, 2, 2), value, np.uint8)
+
+
+def test_replay_stacks_never_cross_a_restart():
+    buffer = ReplayBuffer(capacity=64, num_streams=1, frame_shape=(2, 2), frame_stack=3, seed=0)
+    buffer.start(_frame(1))
+    # Episode A: frames 1, 2, 3, terminal frame 4. Episode B starts with frame 10.
+    for frame, terminal in ((2, False), (3, False), (4, True)):
+        done = np.array([terminal])
+        buffer.add(np.array([0]), np.array([1.0]), done, _frame(frame), done, _frame(10))
+    buffer.add(np.array([1]), np.array([2.0]), np.array([False]), _frame(11), np.array([False]), _frame(0))
+    stacks = {}
+    for _ in range(50):
+        batch = buffer.sample(8)
+        for obs, nxt, term in zip(batch.observations[:, :, 0, 0], batch.next_observations[:, :, 0, 0], batch.terminals):
+            stacks[tuple(obs)] = (tuple(nxt), term)
+    assert stacks == {
+        (1, 1, 1): ((1, 1, 2), 0.0),
+        (1, 1, 2): ((1, 2, 3), 0.0),
+        (1, 2, 3): ((2, 3, 4), 1.0),  # into the terminal frame
+        (10, 10, 10): ((10, 10, 11), 0.0),  # a restart repeats its first frame, never frame 4
+    }
+    assert len(buffer) == 4
+
+
+def test_replay_wraps_around_without_mixing_old_frames():
+    buffer = ReplayBuffer(capacity=20, num_streams=2, frame_shape=(2, 2), frame_stack=4, seed=1)
+    buffer.start(np.concatenate([_frame(0), _frame(100)]))
+    for t in range(1, 60):
+        frames = np.concatenate([_frame(t), _frame(100 + t)])
+        no = np.zeros(2, bool)
+        buffer.add(np.zeros(2, int), np.zeros(2), no, frames, no, frames)
+    batch = buffer.sample(256)
+    obs = batch.observations[:, :, 0, 0].astype(int)
+    assert (np.diff(obs, axis=1) == 1).all()  # consecutive frames of one stream, none overwritten
+    assert (batch.next_observations[:, -1, 0, 0].astype(int) == obs[:, -1] + 1).all()
+
+
+def test_replay_memory_at_the_papers_size():
+    buffer = ReplayBuffer(capacity=100_000, num_streams=1, frame_shape=(30, 50), frame_stack=4)
+    assert buffer.nbytes < 250e6
+
+
+def test_replay_save_and_load(tmp_path):
+    buffer = ReplayBuffer(capacity=40, num_streams=2, frame_shape=(2, 2), frame_stack=2, seed=3)
+    buffer.start(np.concatenate([_frame(1), _frame(2)]))
+    no = np.zeros(2, bool)
+    buffer.add(np.array([1, 2]), np.array([0.5, 1.5]), no, np.concatenate([_frame(3), _frame(4)]), no, np.zeros((2, 2, 2), np.uint8))
+    buffer.save(tmp_path / "replay.npz")
+    copy = ReplayBuffer(capacity=40, num_streams=2, frame_shape=(2, 2), frame_stack=2, seed=99)
+    copy.load(tmp_path / "replay.npz")
+    a, b = buffer.sample(16), copy.sample(16)
+    assert np.array_equal(a.observations, b.observations) and np.array_equal(a.actions, b.actions)
+
+
+def test_best_target_rule_on_a_scripted_score_sequence():
+    rule = BestTargetRule(BestTargetConfig(ratio=0.3))
+    scores = [100, 200, 150, 61, 59, 210, 63, 62.9, -5]
+    decisions = [rule.decide(s) for s in scores]
+    assert decisions == ["new-best", "new-best", "keep", "keep", "restore", "new-best", "keep", "restore", "restore"]
+    previous = BestTargetRule(BestTargetConfig(rule="previous-fraction", ratio=0.5))
+    assert [previous.decide(s) for s in [100, 60, 29, 40]] == ["new-best", "keep", "restore", "keep"]
+
+
+def test_collapse_threshold_handles_negative_scores():
+    assert collapse_threshold(200.0, 0.3) == pytest.approx(60.0)
+    assert collapse_threshold(-100.0, 0.3) == pytest.approx(-170.0)  # far worse than a bad best
+    assert collapse_threshold(0.0, 0.3) == 0.0
+
+
+@pytest.mark.parametrize("method, restores", [("best-target", True), ("original", False)])
+def test_a_collapse_restores_the_best_network_as_target_only_for_best_target(method, restores):
+    torch.manual_seed(0)
+    agent = DQN(DQNConfig(method=method), (4, 30, 50), torch.device("cpu"), bf16=False)
+    agent.after_evaluation(1000.0)
+    best = {k: v.clone() for k, v in agent.online.state_dict().items()}
+    for p in agent.online.parameters():  # the online network drifts; then the target follows it
+        p.data.add_(1.0)
+    agent.sync_target()
+    decision = agent.after_evaluation(100.0)
+    target = agent.target.state_dict()
+    same = all(torch.equal(target[k], best[k]) for k in best)
+    assert same == restores and decision == ("restore" if restores else "keep")
+    assert not torch.equal(agent.online.state_dict()["head.0.weight"], best["head.0.weight"])
+
+
+def test_loss_falls_on_a_fixed_batch():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    agent = DQN(DQNConfig(learning_rate=1e-3, target_update_interval=10**9), (4, 30, 50), torch.device("cpu"))
+    from agent.replay import Batch
+
+    batch = Batch(
+        observations=rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8),
+        actions=rng.integers(0, 4, 32),
+        rewards=rng.choice([10.0, 0.0, -20.0], 32).astype(np.float32),
+        terminals=(rng.random(32) < 0.2).astype(np.float32),
+        next_observations=rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8),
+    )
+    first = agent.update(batch).item()
+    for _ in range(60):
+        last = agent.update(batch).item()
+    assert last < 0.2 * first
+
+
+def test_bf16_q_values_agree_with_fp32():
+    """Tolerance: 0.05 + 3 % of |Q| on a trained-scale network (Q values around 100)."""
+    torch.manual_seed(0)
+    fp32 = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=False)
+    bf16 = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=True)
+    with torch.no_grad():
+        fp32.online.head[2].bias.add_(100.0)
+    bf16.online.load_state_dict(fp32.online.state_dict())
+    frames = np.random.default_rng(0).integers(0, 256, (64, 4, 30, 50), dtype=np.uint8)
+    a, b = fp32.q_values(frames), bf16.q_values(frames)
+    assert b.dtype == torch.float32
+    assert ((a - b).abs() <= 0.05 + 0.03 * a.abs()).all()
+
+
+def test_network_input_follows_the_camera_and_rejects_tiny_images():
+    assert QNetwork(2, 60, 100)(torch.zeros(1, 2, 60, 100, dtype=torch.uint8)).shape == (1, 4)
+    with pytest.raises(ValueError, match="too small"):
+        QNetwork(4, 20, 20)
+
+
+def test_exploration_schedules_and_presets():
+    assert ExplorationConfig().at(123456) == 0.2
+    linear = ExplorationConfig(schedule="linear", start=1.0, end=0.1, decay_steps=100)
+    assert [linear.at(s) for s in (0, 50, 100, 1000)] == pytest.approx([1.0, 0.55, 0.1, 0.1])
+    paper = preset("paper")
+    assert (paper.dqn.buffer_size, paper.dqn.gamma, paper.dqn.batch_size, paper.dqn.learning_starts) == (100_000, 0.99, 32, 10_000)
+    assert paper.dqn.exploration.epsilon == 0.2 and paper.evaluation.interval == 5000 and paper.evaluation.steps == 5000
+    assert paper.sim.reward.progress_per_m == 0.0 and not paper.dqn.double_dqn
+    with pytest.raises(ConfigError, match="preset"):
+        preset("turbo")
+    with pytest.raises(ConfigError, match="dqn.gamma"):
+        preset("paper", {"dqn": {"gamma": 1.5}})

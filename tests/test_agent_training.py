@@ -1,0 +1,117 @@
+"""Training end to end on tiny budgets: logs, checkpoints, exact resume, recovery from SIGKILL."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from agent import checkpoint
+from agent.config import preset
+from agent.train import RunExists, train
+
+TINY = {
+    "total_steps": 480,
+    "num_envs": 2,
+    "checkpoint_replay": True,
+    "dqn": {"buffer_size": 2000, "learning_starts": 64, "updates_per_step": 0.5, "target_update_interval": 25},
+    "evaluation": {"interval": 40, "steps": 60},
+}
+
+
+def _rows(run_dir):
+    with open(run_dir / "evals.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_smoke_training_writes_logs_and_checkpoints(tmp_path):
+    result = train(preset("fast", TINY), tmp_path / "run", device="cpu", show_progress=False)
+    run = tmp_path / "run"
+    assert result.env_steps == 480 and result.updates == (480 - 64) // 2 + 1
+    assert {"checkpoint.pt", "best.pt", "evals.csv", "config.json", "replay.npz"} <= {p.name for p in run.iterdir()}
+    assert any((run / "tensorboard").iterdir())
+    rows = _rows(run)
+    assert len(rows) == len(result.evaluations) == result.updates // 40
+    assert [int(r["updates"]) for r in rows] == [40 * (i + 1) for i in range(len(rows))]
+    payload = checkpoint.load(run / "checkpoint.pt")
+    assert payload["step"] == 480 and set(payload["dqn"]) >= {"online", "target", "best_target", "optimizer"}
+    with pytest.raises(RunExists):
+        train(preset("fast", TINY), run, device="cpu", show_progress=False)
+
+
+def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
+    config = preset("fast", TINY)
+    straight = train(config, tmp_path / "a", device="cpu", show_progress=False)
+    train(config, tmp_path / "b", device="cpu", show_progress=False, stop_after_steps=300)  # "killed" at 300
+    resumed = train(None, tmp_path / "b", device="cpu", resume=True, show_progress=False)
+    assert resumed.env_steps == straight.env_steps and resumed.updates == straight.updates
+    a, b = checkpoint.load(tmp_path / "a" / "checkpoint.pt"), checkpoint.load(tmp_path / "b" / "checkpoint.pt")
+    for key in a["network"]:
+        assert torch.equal(a["network"][key], b["network"][key]), key
+    assert [r["score"] for r in _rows(tmp_path / "a")] == [r["score"] for r in _rows(tmp_path / "b")]
+
+
+def test_damaged_and_foreign_checkpoints_are_refused(tmp_path):
+    (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(checkpoint.CheckpointError, match="damaged"):
+        checkpoint.load(tmp_path / "garbage.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    with pytest.raises(checkpoint.CheckpointError, match="not a dqnbot checkpoint"):
+        checkpoint.load(tmp_path / "foreign.pt")
+    checkpoint.save(tmp_path / "ok.pt", {"step": 1})
+    truncated = (tmp_path / "ok.pt").read_bytes()[:100]
+    (tmp_path / "cut.pt").write_bytes(truncated)
+    with pytest.raises(checkpoint.CheckpointError, match="damaged"):
+        checkpoint.load(tmp_path / "cut.pt")
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp file left
+
+
+def _dqnbot(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True, text=True, **kwargs)
+
+
+def test_sigkill_then_resume_loses_at_most_one_evaluation_interval(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        "total_steps = 100000\nnum_envs = 2\n[dqn]\nbuffer_size = 4000\nlearning_starts = 64\n"
+        "updates_per_step = 0.5\n[evaluation]\ninterval = 30\nsteps = 40\n"
+    )
+    run = tmp_path / "run"
+    command = [sys.executable, "-m", "agent.cli", "train", "--preset", "fast", "--config", str(config), "--out", str(run), "--quiet"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not (run / "evals.csv").exists() or len(_rows(run)) < 3):
+        time.sleep(0.2)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    rows_before = _rows(run)
+    assert len(rows_before) >= 3
+    saved = checkpoint.load(run / "checkpoint.pt")["step"]
+    assert saved >= int(rows_before[-1]["env_steps"]) - 2 * 30 * 2  # at most one interval behind the log
+    result = _dqnbot("train", "--resume", "--out", str(run), "--steps", "0", "--quiet", timeout=120)
+    assert result.returncode == 0, result.stderr
+    rows_after = _rows(run)
+    assert all(int(r["env_steps"]) <= saved for r in rows_after)
+    assert rows_after == [r for r in rows_before if int(r["env_steps"]) <= saved]
+
+
+def test_cli_train_then_eval(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text("[dqn]\nbuffer_size = 2000\nlearning_starts = 64\n[evaluation]\ninterval = 50\nsteps = 50\n")
+    run = tmp_path / "run"
+    result = _dqnbot("train", "--preset", "paper", "--steps", "200", "--config", str(config), "--out", str(run), "--quiet", "--device", "cpu")
+    assert result.returncode == 0, result.stderr
+    assert "200 env steps" in result.stdout
+    result = _dqnbot("eval", str(run), "--steps", "100", "--json")
+    assert result.returncode == 0, result.stderr
+    assert '"paper_score"' in result.stdout
+    bad = _dqnbot("train", "--preset", "paper", "--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "x"))
+    assert bad.returncode == 2 and "no such config file" in bad.stderr and "Traceback" not in bad.stderr
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[dqn]\ngama = 0.9\n")
+    bad = _dqnbot("train", "--config", str(typo), "--out", str(tmp_path / "y"))
+    assert bad.returncode == 2 and "dqn.gama: unknown key" in bad.stderr

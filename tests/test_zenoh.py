@@ -1,0 +1,203 @@
+"""The simulator on the wire, over real zenoh sessions on loopback (no multicast)."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import dqnbot_process, wait_until
+from robot_bridge import protocol
+from robot_bridge.session import SessionOptions, open_session
+from sim import RoadEnv, SimConfig
+from sim.node import SimNode
+from sim.remote_env import RobotNotResponding, ZenohRoadEnv
+
+
+def _connect_env(endpoint, timeout_s=2.0):
+    return ZenohRoadEnv(SessionOptions(connect=(endpoint,)), timeout_s=timeout_s)
+
+
+def _reset_when_up(env, seed, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return env.reset(seed=seed)
+        except RobotNotResponding:
+            if time.monotonic() > deadline:
+                raise
+
+
+def test_over_zenoh_equals_in_process_bit_for_bit(endpoint):
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
+    try:
+        env = _connect_env(endpoint)
+        local = RoadEnv()
+        rng = np.random.default_rng(0)
+        remote_obs, _ = _reset_when_up(env, seed=7)
+        local_obs, _ = local.reset(seed=7)
+        restarts = 0
+        for step in range(500):
+            assert np.array_equal(remote_obs["camera"], local_obs["camera"]), step
+            assert np.array_equal(remote_obs["range"], local_obs["range"]), step
+            action = int(rng.integers(4))
+            remote_obs, r1, term1, trunc1, info1 = env.step(action)
+            local_obs, r2, term2, trunc2, info2 = local.step(action)
+            assert (r1, term1, trunc1) == (r2, term2, trunc2), step
+            assert info1["progress_delta"] == info2["progress_delta"]
+            assert np.array_equal(info1["pose"][:2], info2["pose"][:2])  # heading travels as a quaternion:
+            assert abs(np.angle(np.exp(1j * (info1["pose"][2] - info2["pose"][2])))) < 1e-9  # equal up to a turn
+            if term1 or trunc1:
+                remote_obs, _ = env.reset()
+                local_obs, _ = local.reset()
+                restarts += 1
+        assert restarts > 3
+        env.close()
+    finally:
+        node.terminate()
+        node.wait(10)
+
+
+@pytest.fixture
+def node_in_thread(endpoint):
+    """A lockstep sim node in this process, so the test can read its counters."""
+    session = open_session(SessionOptions(listen=(endpoint,)))
+    node = SimNode(session, protocol.Keys(), SimConfig(), lockstep=True, seed=0, status_every_s=0)
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, kwargs={"should_stop": stop.is_set}, daemon=True)
+    thread.start()
+    yield node
+    stop.set()
+    thread.join(5)
+    node.close()
+    session.close()
+
+
+def test_malformed_payloads_are_counted_and_dropped_and_the_node_keeps_answering(endpoint, node_in_thread):
+    import zenoh
+
+    env = _connect_env(endpoint)
+    _reset_when_up(env, seed=1)
+    rng = np.random.default_rng(0)
+    good_command = protocol.encode(protocol.Command(0.25, 0.0))[0]
+    good_flag = protocol.encode(protocol.Flag(False))[0]
+    keys = protocol.Keys()
+    with open_session(SessionOptions(connect=(endpoint,))) as attacker:
+        for key, good, msgtype in ((keys.cmd_vel, good_command, protocol.TWIST_STAMPED), (keys.estop, good_flag, protocol.BOOL)):
+            publisher = attacker.declare_publisher(key)
+            for i in range(1000):
+                kind = i % 4
+                if kind == 0:  # random bytes, proper encoding and attachment
+                    payload, encoding = rng.bytes(int(rng.integers(0, 200))), protocol.encoding_for(msgtype)
+                elif kind == 1:  # truncated
+                    payload, encoding = good[: int(rng.integers(0, len(good) - 1))], protocol.encoding_for(msgtype)
+                elif kind == 2:  # wrong type
+                    payload, encoding = protocol.encode(protocol.Number(1.0))[0], protocol.encoding_for(protocol.FLOAT64)
+                else:  # good payload, no attachment
+                    payload, encoding = good, protocol.encoding_for(msgtype)
+                attachment = None if kind == 3 else protocol.pack_meta(10**9 + i, protocol.now_ns())
+                publisher.put(payload, encoding=zenoh.Encoding(encoding), attachment=attachment)
+            publisher.undeclare()
+    assert wait_until(lambda: node_in_thread.counters.rejected == 2000, timeout=20), node_in_thread.counters
+    assert node_in_thread.counters.by_topic == {"cmd_vel": 1000, "estop": 1000}
+    observation, reward, *_ = env.step(0)  # still answering, correctly
+    assert observation["camera"].shape == (30, 50, 3) and reward in (10.0, 0.0, -20.0)
+    env.close()
+
+
+def test_out_of_order_commands_are_dropped_and_counted(endpoint, node_in_thread):
+    import zenoh
+
+    env = _connect_env(endpoint, timeout_s=1.0)
+    _reset_when_up(env, seed=1)
+    env.step(0)
+    steps = node_in_thread.stats.steps
+    with open_session(SessionOptions(connect=(endpoint,))) as other:
+        publisher = other.declare_publisher(protocol.Keys().cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED)))
+        payload = protocol.encode(protocol.Command(0.25, 0.0))[0]
+        publisher.put(payload, attachment=protocol.pack_meta(env.sequencer.seq, protocol.now_ns()))  # a replay of the last one
+        publisher.put(payload, attachment=protocol.pack_meta(env.sequencer.seq - 1, protocol.now_ns()))  # older still
+        assert wait_until(lambda: node_in_thread.counters.out_of_order == 2)
+    assert node_in_thread.stats.steps == steps
+    env.step(0)
+    assert node_in_thread.stats.steps == steps + 1
+    env.close()
+
+
+def test_a_killed_node_raises_one_clear_error_and_a_restarted_one_is_picked_up(endpoint):
+    env = _connect_env(endpoint, timeout_s=1.0)  # a late joiner: the env exists before the node
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
+    try:
+        _reset_when_up(env, seed=3)
+        env.step(0)
+        node.kill()
+        node.wait(10)
+        started = time.monotonic()
+        with pytest.raises(RobotNotResponding, match="did not answer"):
+            env.step(0)
+        assert time.monotonic() - started < 3.0
+        with pytest.raises(RobotNotResponding, match="no robot node answered"):
+            env.reset()
+        node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
+        observation, _ = _reset_when_up(env, seed=3)
+        assert observation["camera"].shape == (30, 50, 3)
+        env.step(0)
+    finally:
+        node.kill()
+        node.wait(10)
+        env.close()
+
+
+def test_nodes_announce_themselves_with_liveliness_tokens(endpoint, node_in_thread):
+    with open_session(SessionOptions(connect=(endpoint,))) as session:
+        def alive():
+            return [str(reply.ok.key_expr) for reply in session.liveliness().get("dqnbot/alive/*", timeout=1.0) if reply.ok]
+
+        assert wait_until(lambda: "dqnbot/alive/sim" in alive(), timeout=10)
+
+
+def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.reader import read_ros2_messages
+
+    from robot_bridge.recording import Recorder, replay
+
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
+    try:
+        env = _connect_env(endpoint)
+        _reset_when_up(env, seed=2)
+        with open_session(SessionOptions(connect=(endpoint,))) as session:
+            recorder = Recorder(session, protocol.Keys(), tmp_path / "run.mcap")
+            time.sleep(0.5)
+            frames = []
+            for _ in range(20):
+                observation, *_ = env.step(0)
+                frames.append(observation["camera"])
+            deadline = time.monotonic() + 5
+            while recorder.stats.messages < 120 and time.monotonic() < deadline:
+                recorder.drain(0.1)
+            recorder.close()
+        env.close()
+    finally:
+        node.terminate()
+        node.wait(10)
+    assert recorder.stats.messages == 120  # 20 steps: a command and five sensor messages each
+    with open(tmp_path / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        schemas = {s.name for s in reader.get_summary().schemas.values()}
+    assert schemas == {protocol.IMAGE, protocol.LASER_SCAN, protocol.BOOL, protocol.ODOMETRY, protocol.FLOAT64, protocol.TWIST_STAMPED}
+    images = [m for m in read_ros2_messages(str(tmp_path / "run.mcap")) if m.channel.topic == "/dqnbot/camera/image_raw"]
+    assert [bytes(m.ros_msg.data) for m in images] == [frame.tobytes() for frame in frames]
+    assert [m.ros_msg.encoding for m in images] == ["rgb8"] * 20
+
+    # Replay: the same CDR bytes come out again, in order.
+    with open_session(SessionOptions(listen=(endpoint,))) as publisher_side, open_session(SessionOptions(connect=(endpoint,))) as listener:
+        received = []
+        subscriber = listener.declare_subscriber("dqnbot/camera/image_raw", lambda s: received.append(s.payload.to_bytes()))
+        time.sleep(0.5)
+        assert replay(publisher_side, tmp_path / "run.mcap", speed=20.0) == 120
+        assert wait_until(lambda: len(received) == 20)
+        subscriber.undeclare()
+    cameras = [protocol.decode(payload, protocol.encoding_for(protocol.IMAGE), protocol.IMAGE).image for payload in received]
+    assert all(np.array_equal(a, b) for a, b in zip(cameras, frames))
