@@ -21,6 +21,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim_throughput.py
+	$(BIN)/python bench/learner_throughput.py
+	$(BIN)/python bench/zenoh_loop.py
+	$(BIN)/python bench/runtime_latency.py
+	$(BIN)/python bench/learning_curve.py
 
 clean:
 	rm -rf $(VENV) runs/demo

@@ -10,8 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
-
 from robot_bridge.errors import UserError
+
 
 def _sim_config(args: argparse.Namespace):
     from robot_bridge.tomlconfig import load_toml, replace
@@ -69,6 +69,12 @@ def cmd_eval(args: argparse.Namespace) -> None:
         policy = CentreKeeper() if args.policy == "scripted" else RandomPolicy(args.seed)
         env = RoadEnv(_sim_config(args))
         label = f"{args.policy} policy"
+    elif args.target.endswith(".onnx"):
+        from agent.runtime import OnnxPolicy
+
+        policy = OnnxPolicy(args.target)
+        env = RoadEnv(_sim_config(args))
+        label = args.target
     else:
         from agent.checkpoint import load_policy
 
@@ -97,19 +103,42 @@ def _train_config(args: argparse.Namespace):
             overrides[key] = value
     if args.method:
         overrides.setdefault("dqn", {})["method"] = args.method
+    if args.env == "zenoh":
+        if args.envs not in (None, 1):
+            raise UserError("--env zenoh drives one robot: drop --envs")
+        overrides["num_envs"] = 1
     if args.track:
         overrides.setdefault("sim", {}).setdefault("track", {})["name"] = args.track
     return preset(args.preset, overrides)
+
+
+def _zenoh_envs(args: argparse.Namespace, config):
+    """The over-zenoh env as a one-env vector env with same-step autoreset, like VectorRoadEnv."""
+    import gymnasium as gym
+
+    from robot_bridge.session import SessionOptions
+    from sim.remote_env import ZenohRoadEnv
+
+    if config is None:
+        raise UserError("--env zenoh cannot --resume: the robot's state is not in the checkpoint")
+    options = SessionOptions.from_args(args)
+    return gym.vector.SyncVectorEnv([lambda: ZenohRoadEnv(options, config.sim)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
 def cmd_train(args: argparse.Namespace) -> None:
     from agent.train import train
 
     out = Path(args.out or f"runs/{args.preset}-{args.method or 'best-target'}-seed{args.seed or 0}")
+    extend = {key: value for key, value in (("total_steps", args.steps), ("max_minutes", args.minutes)) if value is not None}
+    if args.resume:
+        ignored = [flag for flag, value in (("--config", args.config), ("--method", args.method), ("--seed", args.seed), ("--envs", args.envs), ("--track", args.track)) if value]
+        if ignored:
+            raise UserError(f"--resume continues the run as it was configured; drop {', '.join(ignored)} (only --steps and --minutes may change)")
     config = None if args.resume else _train_config(args)
+    envs = None
     if args.env == "zenoh":
-        raise UserError("--env zenoh needs the zenoh env: see 'dqnbot sim --help' and docs/protocol.md")
-    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet)
+        envs = _zenoh_envs(args, config)
+    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet, envs=envs, extend=extend)
     best = f"{result.best_score:.0f}" if result.best_score is not None else "none yet"
     print(
         f"{out}: {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s "
@@ -182,47 +211,161 @@ def cmd_replay(args: argparse.Namespace) -> None:
     print(f"replayed {sent} messages from {args.file}")
 
 
+def cmd_export(args: argparse.Namespace) -> None:
+    from agent.export import export
+
+    report = export(args.target, args.output, samples=args.samples)
+    spec = report.spec
+    print(
+        f"wrote {report.path} ({report.path.stat().st_size / 1e6:.2f} MB): {spec.preset}/{spec.method} seed {spec.seed}, "
+        f"{spec.steps} steps, score {spec.score if spec.score is not None else 'n/a'}\n"
+        f"verified on {report.samples} simulator observations: onnxruntime vs torch max |dQ| {report.max_abs_diff:.2e}, "
+        f"argmax agreement {100 * report.argmax_agreement:.1f}%"
+    )
+
+
+def cmd_run(args: argparse.Namespace) -> None:
+    from agent.runtime import OnnxPolicy, Runtime
+    from robot_bridge.session import SessionOptions, open_session
+
+    policy = OnnxPolicy(args.model, threads=args.threads)
+    options = SessionOptions.from_args(args)
+    stop = _stop_on_signals()
+    with open_session(options) as session:
+        runtime = Runtime(session, options.keys, policy, status_every_s=args.status_every)
+        print(f"dqnbot run: {args.model} driving {options.namespace} every {1000 * policy.spec.period_s:.0f} ms", file=sys.stderr, flush=True)
+        try:
+            stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set)
+        finally:
+            runtime.close()
+    print(f"dqnbot run: {stats.decisions} decisions, latency p50 {stats.percentile(50):.2f} ms, p99 {stats.percentile(99):.2f} ms, robot stopped")
+
+
+def cmd_bench_runtime(args: argparse.Namespace) -> None:
+    import json
+    import time
+
+    import numpy as np
+
+    from agent.runtime import OnnxPolicy
+
+    policy = OnnxPolicy(args.model, threads=args.threads)
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (64, *policy.spec.image_shape), dtype=np.uint8)
+    for image in images[:10]:
+        policy({"camera": image})
+    times = []
+    for i in range(args.repeats):
+        start = time.perf_counter()
+        policy({"camera": images[i % len(images)]})
+        times.append(time.perf_counter() - start)
+    times_ms = 1000 * np.array(times)
+    print(json.dumps({"bench": "runtime_decision", "model": str(args.model), "threads": args.threads, "repeats": args.repeats,
+                      "decision_ms_p50": round(float(np.percentile(times_ms, 50)), 4), "decision_ms_p99": round(float(np.percentile(times_ms, 99)), 4)}))  # fmt: skip
+
+
+def cmd_score(args: argparse.Namespace) -> None:
+    import json
+
+    from agent.wire_score import WireScorer
+    from robot_bridge.session import SessionOptions, open_session
+    from sim.track import build_track
+
+    config = _sim_config(args)
+    options = SessionOptions.from_args(args)
+    with open_session(options) as session:
+        scorer = WireScorer(session, options.keys, config.reward, build_track(config.track).length)
+        try:
+            result = scorer.run(args.steps, timeout_s=args.timeout)
+        finally:
+            scorer.close()
+    if args.path_png:
+        from sim.render import base_map, save_png
+        from agent.plots import draw_path
+
+        save_png(args.path_png, draw_path(base_map(build_track(config.track)), build_track(config.track), result.path))
+    print(json.dumps(result.metrics.as_dict()) if args.json else f"over the wire: {result.metrics.summary()}")
+
+
+def cmd_bridge(args: argparse.Namespace) -> None:
+    from robot_bridge.bridge import Bridge, check, open_hardware
+    from robot_bridge.config import RobotConfig
+    from robot_bridge.session import SessionOptions, open_session
+    from robot_bridge.tomlconfig import load_toml
+
+    config = load_toml(RobotConfig, args.config) if args.config else RobotConfig()
+    if args.check:
+        if not check(config):
+            raise UserError("hardware check failed")
+        return
+    options = SessionOptions.from_args(args)
+    stop = _stop_on_signals()
+    hardware = open_hardware(config)
+    try:
+        with open_session(options) as session:
+            bridge = Bridge(session, options.keys, config, hardware, status_every_s=args.status_every)
+            print(f"dqnbot bridge: {options.namespace} every {1000 * config.period_s:.0f} ms", file=sys.stderr, flush=True)
+            try:
+                bridge.run(max_steps=args.max_steps, should_stop=stop.is_set)
+            finally:
+                bridge.close()
+    finally:
+        hardware.close()
+
+
+def cmd_reproduce(args: argparse.Namespace) -> None:
+    from agent.reproduce import reproduce
+
+    runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet)
+    print(f"{args.out}: {len(runs)} runs done; draw them with: dqnbot plot {args.out} -o {args.out}/figure6.png")
+
+
+def cmd_plot(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from agent import plots
+
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if args.trajectory:
+        from agent.checkpoint import load_policy
+
+        policy, env, label = load_policy(args.runs, epsilon=0.0)
+        observation, _ = env.reset(seed=args.seed)
+        policy.reset()
+        path = [env.sim.poses()[0].copy()]
+        score = 0.0
+        for _ in range(args.steps):
+            observation, _, terminated, truncated, info = env.step(policy(observation))
+            score += info["paper_reward"]
+            path.append(env.sim.poses()[0].copy())
+            if terminated or truncated:
+                observation, _ = env.reset()
+                policy.reset()
+                path.append(env.sim.poses()[0].copy())
+        plots.plot_trajectory(env.sim.track, np.array(path), out, f"{label}: {args.steps} steps, score {score:.0f}")
+    else:
+        runs = plots.load_runs(args.runs)
+        if not runs:
+            raise UserError(f"{args.runs}: no run folders with evaluations (evals.csv) under it")
+        plots.plot_scores(runs, out, max_score=args.max_score)
+        for row in plots.summary(runs, args.max_score):
+            print(f"{row['method']}: {row['seeds']} seeds, {row['evaluations']} evaluations | final {row['final']:.0f} | best {row['best']:.0f} | "
+                  f"last 5 {row['last5']:.0f} | collapses {row['collapses']} | first at 90 % of max: {row['first_90']}")  # fmt: skip
+    print(f"wrote {out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dqnbot",
         description="Train a DQN to drive a two-wheeled robot from its camera, in simulation, and run it on a real robot.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    from robot_bridge.session import add_session_arguments
 
     def sim_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--config", metavar="FILE.toml", help="simulator settings: a [sim] table (see docs/config.md)")
         p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
-
-    from robot_bridge.session import add_session_arguments
-
-    p = sub.add_parser(
-        "sim",
-        help="run the simulator as a robot node on zenoh (same keys and messages as the robot)",
-        description="The simulator on the wire. Lockstep (default): one control step per cmd_vel, sensors carry "
-        "the command's sequence number, episodes start with a query on <ns>/sim/reset. --realtime: runs at 1/T like "
-        "the hardware, holds the last command, stops the robot when commands stop coming.",
-    )
-    sim_options(p)
-    add_session_arguments(p)
-    p.add_argument("--realtime", action="store_true", help="free-running at 1/T instead of lockstep")
-    p.add_argument("--speedup", type=float, default=1.0, help="real-time mode: run this many times faster than real time")
-    p.add_argument("--seed", type=int, default=None, help="seed of the first episode (later ones continue its generator)")
-    p.add_argument("--max-steps", type=int, default=None, help="exit after this many steps")
-    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines (0: none)")
-    p.set_defaults(func=cmd_sim)
-
-    p = sub.add_parser("record", help="record a robot's namespace to MCAP (ROS 2 profile; Foxglove opens it)")
-    add_session_arguments(p)
-    p.add_argument("--out", "-o", required=True, metavar="FILE.mcap", help="file to write")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
-    p.set_defaults(func=cmd_record)
-
-    p = sub.add_parser("replay", help="publish an MCAP recording again with its original timing")
-    p.add_argument("file", metavar="FILE.mcap")
-    add_session_arguments(p)
-    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
-    p.add_argument("--from-namespace", help="namespace in the recording to move to --namespace")
-    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
     sim_options(p)
@@ -230,6 +373,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=15, help="drive the scripted policy this many steps first (default 15)")
     p.add_argument("--out", "-o", default="sim-view.png", help="PNG to write (default sim-view.png)")
     p.set_defaults(func=cmd_sim_view)
+
+    p = sub.add_parser("eval", help="score a policy over one evaluation (the paper's test run)")
+    p.add_argument("target", nargs="?", help="a run folder, a checkpoint or an exported .onnx model; without it, --policy")
+    sim_options(p)
+    p.add_argument("--policy", choices=("scripted", "random"), default="scripted", help="built-in policy when no target is given")
+    p.add_argument("--steps", type=int, default=5000, help="evaluation length in steps (default 5000, the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    p.add_argument("--epsilon", type=float, default=None, help="exploration during evaluation (default: the run's setting)")
+    p.add_argument("--device", default="cpu", help="torch device for a checkpoint (default cpu)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser(
         "train",
@@ -250,18 +404,102 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", choices=("sim", "zenoh"), default="sim", help="train in-process (sim) or through a robot node over zenoh")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_session_arguments(p)
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("eval", help="score a policy over one evaluation (the paper's test run)")
-    p.add_argument("target", nargs="?", help="a run folder or checkpoint; without it, --policy")
+    p = sub.add_parser("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset, in parallel")
+    p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length; short: an afternoon on 2 cores; smoke: seconds")
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
+    p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
+    p.add_argument("--device", default="cpu", help="torch device for every run (default cpu)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("plot", help="Figure 6 (scores per evaluation by method) or, with --trajectory, Figure 7 (a path)")
+    p.add_argument("runs", help="a folder of runs (Figure 6), or one run or checkpoint (--trajectory)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    p.add_argument("--trajectory", action="store_true", help="draw the best network's path during one evaluation")
+    p.add_argument("--steps", type=int, default=5000, help="--trajectory: steps to drive (default 5000)")
+    p.add_argument("--seed", type=int, default=0, help="--trajectory: evaluation seed")
+    p.add_argument("--max-score", type=float, default=50000.0, help="the best possible paper score of one evaluation (default 10 x 5000)")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("export", help="export a trained network to ONNX with its metadata, and verify it")
+    p.add_argument("target", help="a run folder (its best.pt) or a checkpoint file")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.onnx", help="model file to write, e.g. models/fast.onnx")
+    p.add_argument("--samples", type=int, default=1000, help="simulator observations to verify onnxruntime against torch (default 1000)")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser(
+        "sim",
+        help="run the simulator as a robot node on zenoh (same keys and messages as the robot)",
+        description="The simulator on the wire. Lockstep (default): one control step per cmd_vel, sensors carry "
+        "the command's sequence number, episodes start with a query on <ns>/sim/reset. --realtime: runs at 1/T like "
+        "the hardware, holds the last command, stops the robot when commands stop coming.",
+    )
     sim_options(p)
-    p.add_argument("--policy", choices=("scripted", "random"), default="scripted", help="built-in policy when no target is given")
-    p.add_argument("--steps", type=int, default=5000, help="evaluation length in steps (default 5000, the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
-    p.add_argument("--epsilon", type=float, default=None, help="exploration during evaluation (default: the run's setting)")
-    p.add_argument("--device", default="cpu", help="torch device for a checkpoint (default cpu)")
+    add_session_arguments(p)
+    p.add_argument("--realtime", action="store_true", help="free-running at 1/T instead of lockstep")
+    p.add_argument("--speedup", type=float, default=1.0, help="real-time mode: run this many times faster than real time")
+    p.add_argument("--seed", type=int, default=None, help="seed of the first episode (later ones continue its generator)")
+    p.add_argument("--max-steps", type=int, default=None, help="exit after this many steps")
+    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines (0: none)")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser(
+        "run",
+        help="drive a robot (simulated or real) with an exported model; no torch needed",
+        description="Subscribes camera and scan, decides with onnxruntime on every new frame, publishes cmd_vel. "
+        "Stops the robot when frames stop, and on Ctrl-C or SIGTERM.",
+    )
+    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export'")
+    add_session_arguments(p)
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (default 1)")
+    p.add_argument("--max-steps", type=int, default=None, help="exit after this many decisions")
+    p.add_argument("--status-every", type=float, default=1.0, help="seconds between status lines (0: none)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("score", help="score a robot over the wire: the paper's score from its scan, collision and odom")
+    sim_options(p)
+    add_session_arguments(p)
+    p.add_argument("--steps", type=int, default=5000, help="control steps to score (default 5000)")
+    p.add_argument("--timeout", type=float, default=5.0, help="give up after this many seconds without sensors")
+    p.add_argument("--path-png", metavar="FILE.png", help="also draw the robot's path on the map")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
-    p.set_defaults(func=cmd_eval)
+    p.set_defaults(func=cmd_score)
+
+    p = sub.add_parser("bench-runtime", help="time one decision (preprocess + inference) of a model on this machine")
+    p.add_argument("--model", required=True, metavar="FILE.onnx")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=2000)
+    p.set_defaults(func=cmd_bench_runtime)
+
+    p = sub.add_parser(
+        "bridge",
+        help="run the Raspberry Pi robot on zenoh: camera, range sensors, motors (same keys as the sim)",
+        description="Publishes camera, scan and collision every period and drives the motors from cmd_vel, "
+        "with a command watchdog, an e-stop on <ns>/estop and limits from robot.toml (docs/hardware.md).",
+    )
+    p.add_argument("--config", metavar="robot.toml", help="pins, buses, geometry and limits (default: docs/hardware.md's wiring)")
+    p.add_argument("--check", action="store_true", help="list the hardware found and a few live readings, then exit (motors stay still)")
+    add_session_arguments(p)
+    p.add_argument("--max-steps", type=int, default=None, help="exit after this many periods")
+    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines (0: none)")
+    p.set_defaults(func=cmd_bridge)
+
+    p = sub.add_parser("record", help="record a robot's namespace to MCAP (ROS 2 profile; Foxglove opens it)")
+    add_session_arguments(p)
+    p.add_argument("--out", "-o", required=True, metavar="FILE.mcap", help="file to write")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="publish an MCAP recording again with its original timing")
+    p.add_argument("file", metavar="FILE.mcap")
+    add_session_arguments(p)
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--from-namespace", help="namespace in the recording to move to --namespace")
+    p.set_defaults(func=cmd_replay)
+
     return parser
 
 

@@ -60,6 +60,7 @@ class DQNConfig:
     updates_per_step: float = 1.0  # learning updates per env step (summed over envs)
     target_update_interval: int = 1000  # C, in learning updates
     loss: Literal["squared", "huber"] = "squared"
+    reward_scale: float = 0.01  # the learner's Q-values are in units of this times the reward
     double_dqn: bool = False
     optimizer: Literal["adam", "rmsprop", "sgd"] = "adam"
     learning_rate: float = 2.5e-4
@@ -75,6 +76,7 @@ class DQNConfig:
         check(self.updates_per_step > 0, f"{path}.updates_per_step", f"must be positive, got {self.updates_per_step}")
         check(self.target_update_interval >= 1, f"{path}.target_update_interval", "must be at least 1")
         check(self.learning_rate > 0, f"{path}.learning_rate", f"must be positive, got {self.learning_rate}")
+        check(self.reward_scale > 0, f"{path}.reward_scale", f"must be positive, got {self.reward_scale}")
         check(self.max_grad_norm >= 0, f"{path}.max_grad_norm", f"must be zero or positive, got {self.max_grad_norm}")
 
 

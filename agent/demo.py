@@ -1,22 +1,69 @@
-"""``make demo``: the main job end to end on the built-in defaults."""
+"""``make demo``: the whole pipeline on the built-in defaults, end to end.
+
+Train the fast preset for a few minutes, export the best network to ONNX, start the
+simulator as a real-time robot node and the torch-free runtime as separate processes talking
+zenoh on loopback, score the drive from the wire, and draw the path.
+"""
 
 from __future__ import annotations
 
+import argparse
+import os
+import socket
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 from agent.cli import main as dqnbot
 
 
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _step(argv: list[str]) -> None:
+    print(f"\n$ dqnbot {' '.join(argv)}", flush=True)
+    status = dqnbot(argv)
+    if status:
+        sys.exit(status)
+
+
 def main() -> int:
-    steps = [
-        ["sim-view", "--out", "runs/demo/world.png"],
-        ["eval", "--policy", "scripted", "--steps", "5000"],
-    ]
-    for argv in steps:
-        print(f"$ dqnbot {' '.join(argv)}", flush=True)
-        status = dqnbot(argv)
-        if status:
-            return status
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--minutes", type=float, default=4.0, help="training time (default 4)")
+    parser.add_argument("--steps", type=int, default=1000, help="control steps to drive and score over the wire (default 1000)")
+    parser.add_argument("--speedup", type=float, default=5.0, help="run the real-time simulator this much faster than real time")
+    parser.add_argument("--out", default="runs/demo")
+    args = parser.parse_args()
+    out = Path(args.out)
+    run = out / "train"
+
+    _step(["sim-view", "--out", str(out / "world.png")])
+    if (run / "checkpoint.pt").exists():
+        print(f"\n{run} already trained: using it (delete it to train again)")
+    else:
+        _step(["train", "--preset", "fast", "--minutes", str(args.minutes), "--out", str(run)])
+    _step(["export", str(run), "-o", str(out / "policy.onnx")])
+
+    endpoint = _free_endpoint()
+    python = [sys.executable, "-m", "agent.cli"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    print(f"\n$ dqnbot sim --realtime --speedup {args.speedup} --listen {endpoint} &\n$ dqnbot run --model {out / 'policy.onnx'} --connect {endpoint} &", flush=True)
+    sim = subprocess.Popen([*python, "sim", "--realtime", "--speedup", str(args.speedup), "--listen", endpoint, "--seed", "0", "--status-every", "0"], env=env)
+    runtime = subprocess.Popen([*python, "run", "--model", str(out / "policy.onnx"), "--connect", endpoint, "--status-every", "10"], env=env)
+    try:
+        time.sleep(2.0)
+        _step(["score", "--connect", endpoint, "--steps", str(args.steps), "--path-png", str(out / "path.png")])
+        _step(["eval", str(out / "policy.onnx"), "--steps", str(args.steps)])
+    finally:
+        for process in (runtime, sim):
+            process.terminate()
+        for process in (runtime, sim):
+            process.wait(20)
+    print(f"\nthe map: {out / 'world.png'}; the drive over zenoh: {out / 'path.png'}; the policy: {out / 'policy.onnx'}")
     return 0
 
 

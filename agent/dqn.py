@@ -99,7 +99,7 @@ class DQN:
     def loss(self, batch: Batch) -> torch.Tensor:
         obs, next_obs = self._tensor(batch.observations), self._tensor(batch.next_observations)
         actions = torch.from_numpy(batch.actions).to(self.device).unsqueeze(1)
-        rewards = torch.from_numpy(batch.rewards).to(self.device)
+        rewards = torch.from_numpy(batch.rewards).to(self.device) * self.config.reward_scale
         terminals = torch.from_numpy(batch.terminals).to(self.device)
         with self._autocast():
             if self.config.double_dqn:

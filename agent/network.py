@@ -23,10 +23,13 @@ class QNetwork(nn.Module):
             nn.MaxPool2d(2),
             nn.Flatten(),
         )
-        with torch.no_grad():
-            flat = self.features(torch.zeros(1, *self.input_shape)).shape[1]
+        try:
+            with torch.no_grad():
+                flat = self.features(torch.zeros(1, *self.input_shape)).shape[1]
+        except RuntimeError:
+            flat = 0
         if flat == 0:
-            raise ValueError(f"input {height}x{width} is too small for two 8x8 convolutions with pooling")
+            raise ValueError(f"input {height}x{width} is too small for two 8x8 convolutions with pooling (at least 22x22)")
         self.head = nn.Sequential(nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, num_actions))
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:

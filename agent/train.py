@@ -26,7 +26,7 @@ from agent.policy import TorchPolicy
 from agent.preprocess import FrameStack, Preprocessor
 from agent.replay import ReplayBuffer
 from robot_bridge.errors import UserError
-from robot_bridge.tomlconfig import from_dict
+from robot_bridge.tomlconfig import from_dict, merge
 
 EVAL_COLUMNS = [
     "evaluation", "env_steps", "updates", "wall_s", "score", "paper_score", "collisions_per_1000", "far_fraction",
@@ -129,9 +129,12 @@ def train(
     show_progress: bool = True,
     envs=None,
     stop_after_steps: int | None = None,
+    extend: dict | None = None,
 ) -> TrainResult:
-    """Train (or, with ``resume``, continue) the run in ``run_dir``; ``stop_after_steps`` ends
-    this call early, as a kill would, leaving the latest checkpoint behind."""
+    """Train (or, with ``resume``, continue) the run in ``run_dir``.
+
+    ``extend`` changes a resumed run's budget (``total_steps``, ``max_minutes``); ``stop_after_steps``
+    ends this call early, as a kill would, leaving the latest checkpoint behind."""
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
@@ -139,11 +142,12 @@ def train(
     payload = None
     if resume:
         payload = checkpoint.load(checkpoint.find(latest))
-        config = from_dict(TrainConfig, payload["config"])
+        config = from_dict(TrainConfig, merge(payload["config"], extend or {}))
     elif latest.exists():
         raise RunExists(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    torch.set_num_threads(int(os.environ.get("DQNBOT_TORCH_THREADS", cores)))
 
     dqn_cfg, n = config.dqn, config.num_envs
     rng = _seed_everything(config.seed)
@@ -165,8 +169,12 @@ def train(
         state = _arrays(payload["state"])
         step, credit, wall_s = state["step"], state["credit"], state["wall_s"]
         agent.load_state_dict(payload["dqn"])
-        envs.set_state(state["envs"])
         frames.stack[:] = state["frames"]
+        if state["envs"] is not None and hasattr(envs, "set_state"):
+            envs.set_state(state["envs"])
+        else:  # an env whose state cannot be saved (a robot over zenoh): start fresh episodes
+            observations, _ = envs.reset(seed=config.seed + step)
+            frames.reset(preprocess(observations["camera"]))
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(payload["torch_rng"])
         replay_file = run_dir / "replay.npz"
@@ -178,7 +186,8 @@ def train(
     log = RunLog(run_dir, config, step if payload is not None else None)
 
     def save_checkpoint() -> None:
-        state = {"step": step, "credit": credit, "wall_s": wall_s, "envs": envs.get_state(), "frames": frames.stack, "rng": rng.bit_generator.state}
+        env_state = envs.get_state() if hasattr(envs, "get_state") else None
+        state = {"step": step, "credit": credit, "wall_s": wall_s, "envs": env_state, "frames": frames.stack, "rng": rng.bit_generator.state}
         if config.checkpoint_replay:
             buffer.save(run_dir / ".replay.npz.tmp.npz")
             os.replace(run_dir / ".replay.npz.tmp.npz", run_dir / "replay.npz")
@@ -222,6 +231,14 @@ def train(
     def elapsed() -> float:
         return time.perf_counter() - session_start
 
+    progress_file, last_progress = run_dir / "progress.json", 0.0
+
+    def write_progress(done: bool = False) -> None:
+        nonlocal last_progress
+        if done or time.perf_counter() - last_progress > 2.0:
+            progress_file.write_text(json.dumps({"step": step, "total": config.total_steps, "updates": agent.updates, "done": done}))
+            last_progress = time.perf_counter()
+
     try:
         while step < config.total_steps and wall_at_start + elapsed() < budget_s:
             epsilon = dqn_cfg.exploration.at(step)
@@ -238,6 +255,7 @@ def train(
                 frames.reset(current[done], np.flatnonzero(done))
             step += n
             bar.update(n)
+            write_progress()
 
             if step >= learn_from:
                 credit += n * dqn_cfg.updates_per_step
@@ -263,6 +281,7 @@ def train(
         log.close()
     if stop_after_steps is None:
         save_checkpoint()
+        write_progress(done=step >= config.total_steps)
     seconds = max(elapsed(), 1e-9)
     return TrainResult(
         run_dir, step, agent.updates, wall_s, log.rows, agent.rule.best_score,

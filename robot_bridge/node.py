@@ -81,19 +81,25 @@ class Counters:
 
 
 class Publishers:
-    """One declared publisher per topic, each with its CDR encoding."""
+    """One declared publisher per topic, each with its CDR encoding. Samples are sent at once
+    (zenoh's express mode), not held back to be batched, and never dropped under congestion:
+    lockstep needs every one of them."""
 
     def __init__(self, session, keys: Keys, topics: tuple[str, ...]):
         import zenoh
 
         self.publishers = {
-            topic: session.declare_publisher(getattr(keys, topic), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[topic])))
+            topic: session.declare_publisher(
+                getattr(keys, topic), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[topic])),
+                express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+            )
             for topic in topics
         }
 
     def put(self, topic: str, message: object, meta: Meta) -> int:
+        """Publish ``message`` with ``meta`` as its attachment; returns the payload's size."""
         payload, _ = protocol.encode(message)
-        self.publishers[topic].put(payload, attachment=protocol.pack_meta(meta.seq, meta.stamp_ns))
+        self.publishers[topic].put(payload, attachment=meta.attachment())
         return len(payload)
 
     def undeclare(self) -> None:

@@ -111,6 +111,9 @@ class Meta:
     seq: int
     stamp_ns: int
 
+    def attachment(self) -> bytes:
+        return pack_meta(self.seq, self.stamp_ns)
+
 
 def pack_meta(seq: int, stamp_ns: int) -> bytes:
     return _ATTACHMENT.pack(_MAGIC, seq, stamp_ns)
@@ -296,9 +299,9 @@ class Sequencer:
     def __init__(self, start: int = 0):
         self.seq = start
 
-    def next(self, stamp_ns: int | None = None) -> bytes:
+    def next(self, stamp_ns: int | None = None) -> Meta:
         self.seq += 1
-        return pack_meta(self.seq, now_ns() if stamp_ns is None else stamp_ns)
+        return Meta(self.seq, now_ns() if stamp_ns is None else stamp_ns)
 
 
 class Freshness:

@@ -110,7 +110,13 @@ class Simulation:
             for i in range(self.num_robots):
                 v[i], w[i] = self._noisy(v[i], w[i], rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2))
         collided = self.physics.drive(v, w, cfg.motion.period_s)
-        self._poses = self.physics.poses()
+        poses = self.physics.poses()
+        for i in np.flatnonzero(collided):
+            # Touching a wall ends the step where it began: the pose then depends on geometry
+            # alone, never on how pymunk resolved the contact (which depends on its history).
+            poses[i] = self._poses[i]
+            self.physics.place(i, *poses[i])
+        self._poses = poses
         self.ranges = self._read_ranges(np.arange(self.num_robots), rngs)
         delta = self.advance_progress(self._poses)
         self.episode_steps += 1

@@ -14,11 +14,11 @@ import json
 import time
 from dataclasses import dataclass
 
-import numpy as np
 
 from robot_bridge import protocol
 from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys, Meta
+from robot_bridge.safety import CommandGate
 from sim.config import SimConfig
 from sim.env import RoadEnv
 
@@ -30,7 +30,6 @@ class NodeStats:
     steps: int = 0
     resets: int = 0
     overruns: int = 0
-    watchdog_stops: int = 0
 
 
 class SimNode:
@@ -39,13 +38,11 @@ class SimNode:
         self.session, self.keys, self.config = session, keys, config
         self.lockstep, self.speedup, self.seed = lockstep, speedup, seed
         self.period_s = config.motion.period_s / speedup
-        self.watchdog_s = watchdog_periods * self.period_s
         self.env = RoadEnv(config)
         self.inbox = Inbox()
         self.counters = Counters()
         self.stats = NodeStats()
-        self.commands = protocol.Freshness()
-        self.estopped = False
+        self.gate = CommandGate(watchdog_periods * self.period_s, max_age_s=None)  # the bridge's own safety gate
         self.publishers = Publishers(session, keys, SENSOR_TOPICS)
         self.subscribers = [
             session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
@@ -55,8 +52,6 @@ class SimNode:
         self.token = session.liveliness().declare_token(keys.alive("sim"))
         self.status = StatusLine("dqnbot sim", status_every_s)
         self.sequencer = protocol.Sequencer()
-        self._command = (0.0, 0.0)
-        self._command_time = -np.inf
         self._observation, _ = self.env.reset(seed=seed)
         self._bytes_out = 0
 
@@ -67,7 +62,7 @@ class SimNode:
             "camera": protocol.CameraFrame(observation["camera"], stamp),
             "scan": protocol.Scan(observation["range"], self.config.ranges.min_m, self.config.ranges.max_m, stamp),
             "collision": protocol.Flag(collided),
-            "odom": protocol.Odometry(x, y, heading, *self._command, stamp),
+            "odom": protocol.Odometry(x, y, heading, *self._twist(), stamp),
             "progress": protocol.Number(progress_delta),
         }
 
@@ -85,18 +80,19 @@ class SimNode:
         except (ValueError, UnicodeDecodeError, AttributeError) as error:
             self.counters.reject("reset", error)
             item.query.reply_err(f"bad reset request: {error}")
+            item.query.drop()
             return
         self._observation, info = self.env.reset(seed=seed)
-        self.commands.restart()
+        self.gate.freshness.restart()
         self.stats.resets += 1
-        self._command, self._command_time = (0.0, 0.0), -np.inf
         try:
             meta = protocol.unpack_meta(item.attachment)
         except protocol.ProtocolError:
             meta = Meta(0, protocol.now_ns())
         for message in self._messages(self._observation, info, False, 0.0, meta.stamp_ns).values():
             payload, encoding = protocol.encode(message)
-            item.query.reply(self.keys.reset, payload, encoding=encoding, attachment=protocol.pack_meta(meta.seq, meta.stamp_ns))
+            item.query.reply(self.keys.reset, payload, encoding=encoding, attachment=meta.attachment())
+        item.query.drop()  # the query is complete: the asker stops waiting now, not at its timeout
 
     def _handle(self, item) -> Meta | None:
         """Process one inbox item; returns the command's meta when a command was accepted."""
@@ -109,22 +105,26 @@ class SimNode:
             return None
         message, meta = decoded
         if item.topic == "estop":
-            self.estopped = bool(message.value)
+            self.gate.set_estop(bool(message.value))
             return None
-        if not self.commands.accept(meta):
-            self.counters.out_of_order = self.commands.out_of_order
+        if not self.gate.offer(message, meta):
+            self.counters.out_of_order = self.gate.freshness.out_of_order
             return None
-        self._command = (message.linear, message.angular)
-        self._command_time = time.monotonic()
         return meta
+
+    def _twist(self) -> tuple[float, float]:
+        """What the robot does now: the last command in lockstep, the gate's output in real time."""
+        if self.lockstep:
+            return (0.0, 0.0) if self.gate.estopped else (self.gate.command.linear, self.gate.command.angular)
+        state = self.gate.output()
+        return state.linear, state.angular
 
     # --- simulation ---------------------------------------------------------------------
     def _step(self, meta: Meta) -> None:
-        v, w = (0.0, 0.0) if self.estopped else self._command
-        self._observation, _, collided, _, info = self.env.step_twist(v, w)
+        self._observation, _, collided, truncated, info = self.env.step_twist(*self._twist())
         self._publish(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
         self.stats.steps += 1
-        if collided and not self.lockstep:
+        if (collided or truncated) and not self.lockstep:  # like a robot put back on the road
             self._observation, _ = self.env.reset()
 
     def _status(self, started: float) -> None:
@@ -134,14 +134,13 @@ class SimNode:
             f"{'lockstep' if self.lockstep else 'real-time'} | {self.stats.steps} steps ({rate:.1f}/s), {self.stats.resets} resets | "
             f"rejected {c.rejected}, out of order {c.out_of_order}, inbox overflow {self.inbox.overflow}"
             + (f", overruns {self.stats.overruns}" if not self.lockstep else "")
-            + (f", watchdog stops {self.stats.watchdog_stops}" if not self.lockstep else "")
-            + (" | E-STOP" if self.estopped else "")
+            + (f", watchdog stops {self.gate.watchdog_stops}" if not self.lockstep else "")
+            + (" | E-STOP" if self.gate.estopped else "")
         )
 
     def run(self, max_steps: int | None = None, should_stop=lambda: False) -> NodeStats:
         started = time.monotonic()
         next_tick = started + self.period_s
-        watchdog_tripped = False
         while not should_stop() and (max_steps is None or self.stats.steps < max_steps):
             if self.status.due():
                 self._status(started)
@@ -155,15 +154,7 @@ class SimNode:
                 self._handle(item)
                 continue
             now = time.monotonic()
-            if now - self._command_time > self.watchdog_s:
-                if not watchdog_tripped and np.isfinite(self._command_time):
-                    self.stats.watchdog_stops += 1
-                watchdog_tripped = True
-                self._command = (0.0, 0.0)
-            else:
-                watchdog_tripped = False
-            self.sequencer.seq += 1
-            self._step(Meta(self.sequencer.seq, protocol.now_ns()))
+            self._step(self.sequencer.next())
             next_tick += self.period_s
             if now - next_tick > self.period_s:
                 self.stats.overruns += 1

@@ -3,7 +3,8 @@
 All robots of a batch share one space but never touch each other (shape filters), and every
 robot takes the same substeps, so a batch gives exactly the results of the same robots
 simulated one by one. Substeps are short enough that no wall is tunnelled through at the
-fastest action; a robot that touches a wall is stopped for the rest of the period.
+fastest action; a robot that touches a wall is stopped for the rest of the period (and the
+simulation puts it back where the period began).
 """
 
 from __future__ import annotations
@@ -33,6 +34,10 @@ class PhysicsWorld:
         self.substeps = substeps
         self.space = pymunk.Space()
         self.space.collision_slop = 1e-4
+        # No penetration correction: it would leave a bias velocity on the body that the next
+        # step spends even after a restart moved the body, so a run could not be resumed from a
+        # snapshot of poses alone. A touching robot is stopped and put back anyway.
+        self.space.collision_bias = 1.0
         self.space.iterations = 4
         for ring in track.walls:
             for a, b in zip(ring[:-1], ring[1:]):

@@ -19,7 +19,7 @@ from gymnasium import spaces
 
 from robot_bridge import protocol
 from robot_bridge.errors import UserError
-from robot_bridge.node import Counters, Inbox, decode_incoming
+from robot_bridge.node import Counters, Inbox, Publishers, decode_incoming
 from robot_bridge.session import SessionOptions, open_session
 from sim.config import SimConfig
 from sim.core import is_far, rewards
@@ -37,8 +37,6 @@ class ZenohRoadEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, options: SessionOptions, config: SimConfig | None = None, timeout_s: float = 2.0):
-        import zenoh
-
         self.config = config or SimConfig()
         self.keys = options.keys
         self.timeout_s = timeout_s
@@ -48,7 +46,7 @@ class ZenohRoadEnv(gym.Env):
         self.session = open_session(options)
         self.inbox = Inbox()
         self.counters = Counters()
-        self.cmd_vel = self.session.declare_publisher(self.keys.cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED)))
+        self.publishers = Publishers(self.session, self.keys, ("cmd_vel",))
         self.subscribers = [self.session.declare_subscriber(getattr(self.keys, topic), self.inbox.subscriber(topic)) for topic in SENSOR_TOPICS]
         self.token = self.session.liveliness().declare_token(self.keys.alive("trainer"))
         self.sequencer = protocol.Sequencer()  # the node forgets the command sequence at every reset
@@ -74,9 +72,9 @@ class ZenohRoadEnv(gym.Env):
         import zenoh
 
         super().reset(seed=seed)
-        attachment = self.sequencer.next()
+        meta = self.sequencer.next()
         replies = self.session.get(
-            self.keys.reset, payload=json.dumps({"seed": seed}).encode(), attachment=attachment, timeout=self.timeout_s,
+            self.keys.reset, payload=json.dumps({"seed": seed}).encode(), attachment=meta.attachment(), timeout=self.timeout_s,
             consolidation=zenoh.ConsolidationMode.NONE,  # every reply is on the same key: keep them all
         )  # fmt: skip
         messages: dict[str, object] = {}
@@ -121,10 +119,9 @@ class ZenohRoadEnv(gym.Env):
         if not self.action_space.contains(action):
             raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
         linear, angular = self.actions[int(action)]
-        attachment = self.sequencer.next()
-        payload, _ = protocol.encode(protocol.Command(float(linear), float(angular), protocol.now_ns()))
-        self.cmd_vel.put(payload, attachment=attachment)
-        messages = self._await(self.sequencer.seq)
+        meta = self.sequencer.next()
+        self.publishers.put("cmd_vel", protocol.Command(float(linear), float(angular), meta.stamp_ns), meta)
+        messages = self._await(meta.seq)
         collided = messages["collision"].value
         delta = messages["progress"].value
         observation = self._observation(messages)
@@ -142,6 +139,6 @@ class ZenohRoadEnv(gym.Env):
             self.token.undeclare()
             for subscriber in self.subscribers:
                 subscriber.undeclare()
-            self.cmd_vel.undeclare()
+            self.publishers.undeclare()
             self.session.close()
             self.session = None

@@ -1,7 +1,6 @@
 """Training end to end on tiny budgets: logs, checkpoints, exact resume, recovery from SIGKILL."""
 
 import csv
-import os
 import signal
 import subprocess
 import sys
@@ -92,7 +91,7 @@ def test_sigkill_then_resume_loses_at_most_one_evaluation_interval(tmp_path):
     assert len(rows_before) >= 3
     saved = checkpoint.load(run / "checkpoint.pt")["step"]
     assert saved >= int(rows_before[-1]["env_steps"]) - 2 * 30 * 2  # at most one interval behind the log
-    result = _dqnbot("train", "--resume", "--out", str(run), "--steps", "0", "--quiet", timeout=120)
+    result = _dqnbot("train", "--resume", "--out", str(run), "--steps", "1", "--quiet", timeout=120)
     assert result.returncode == 0, result.stderr
     rows_after = _rows(run)
     assert all(int(r["env_steps"]) <= saved for r in rows_after)

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import sim
 from robot_bridge.tomlconfig import ConfigError, from_dict, load_toml
 from sim import RoadEnv, SimConfig, VectorRoadEnv
 from sim.config import NoiseConfig

@@ -201,3 +201,23 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
         subscriber.undeclare()
     cameras = [protocol.decode(payload, protocol.encoding_for(protocol.IMAGE), protocol.IMAGE).image for payload in received]
     assert all(np.array_equal(a, b) for a, b in zip(cameras, frames))
+
+
+def test_training_through_a_sim_node_over_zenoh(endpoint, tmp_path):
+    import csv
+
+    config = tmp_path / "tiny.toml"
+    config.write_text("[dqn]\nbuffer_size = 1000\nlearning_starts = 64\nupdates_per_step = 1.0\n[evaluation]\ninterval = 40\nsteps = 30\n")
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
+    try:
+        time.sleep(1.0)
+        trainer = dqnbot_process("train", "--env", "zenoh", "--connect", endpoint, "--preset", "fast", "--steps", "200",
+                                 "--config", str(config), "--out", str(tmp_path / "run"), "--quiet", "--device", "cpu")  # fmt: skip
+        output, _ = trainer.communicate(timeout=120)
+        assert trainer.returncode == 0, output
+        assert "200 env steps" in output
+        with open(tmp_path / "run" / "evals.csv") as f:
+            assert len(list(csv.DictReader(f))) >= 1
+    finally:
+        node.terminate()
+        node.wait(10)

@@ -1,0 +1,130 @@
+"""The paper's figures: scores per evaluation (Figure 6) and a trajectory on the map (Figure 7)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sim.render import to_pixels
+from sim.track import Track
+
+
+def draw_path(image: np.ndarray, track: Track, path: np.ndarray, thickness: int = 2) -> np.ndarray:
+    """The robot's path (N, 2+) drawn on a map image, coloured from blue (start) to red (end)."""
+    if len(path) < 2:
+        return image
+    pixels = to_pixels(track, image.shape[0], path[:, :2])
+    colours = cv2.applyColorMap(np.linspace(0, 255, len(path) - 1).astype(np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]
+    for (a, b), colour in zip(zip(pixels[:-1], pixels[1:]), colours):
+        if np.abs(a - b).max() < image.shape[0] / 10:  # a restart is a jump, not a path
+            cv2.line(image, tuple(map(int, a)), tuple(map(int, b)), tuple(map(int, colour)), thickness, cv2.LINE_AA)
+    return image
+
+
+def read_evals(path: str | Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def collapses(scores: list[float], ratio: float = 0.3) -> int:
+    """Evaluations that fall below ``ratio`` of the best score so far (the paper's collapse)."""
+    from agent.best_target import collapse_threshold
+
+    count, best = 0, None
+    for score in scores:
+        if best is not None and score < collapse_threshold(best, ratio):
+            count += 1
+        best = score if best is None else max(best, score)
+    return count
+
+
+def load_runs(root: str | Path) -> dict[str, list[list[dict]]]:
+    """Every run folder under ``root`` (any depth), grouped by method: {method: [rows per run]}."""
+    import json
+
+    runs: dict[str, list[list[dict]]] = {}
+    for evals in sorted(Path(root).rglob("evals.csv")):
+        config_file = evals.parent / "config.json"
+        method = json.loads(config_file.read_text())["dqn"]["method"] if config_file.exists() else "unknown"
+        rows = read_evals(evals)
+        if rows:
+            runs.setdefault(method, []).append(rows)
+    return runs
+
+
+def summary(runs: dict[str, list[list[dict]]], max_score: float) -> list[dict]:
+    """The results table: one row per method, each figure averaged over seeds."""
+    table = []
+    for method, per_seed in sorted(runs.items()):
+        scores = [[float(r["paper_score"]) for r in rows] for rows in per_seed]
+        first_90 = [next((i + 1 for i, s in enumerate(run) if s >= 0.9 * max_score), None) for run in scores]
+        reached = [f for f in first_90 if f is not None]
+        table.append({
+            "method": method, "seeds": len(scores), "evaluations": min(len(s) for s in scores),
+            "final": float(np.mean([s[-1] for s in scores])), "best": float(np.mean([max(s) for s in scores])),
+            "last5": float(np.mean([np.mean(s[-5:]) for s in scores])), "collapses": sum(collapses(s) for s in scores),
+            "first_90": f"{np.mean(reached):.1f} ({len(reached)}/{len(scores)} seeds)" if reached else "never",
+        })  # fmt: skip
+    return table
+
+
+def plot_scores(runs: dict[str, list[list[dict]]], out: str | Path, max_score: float | None = None) -> None:
+    """Figure 6: score per evaluation, mean and min-max band over seeds, one panel per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = [m for m in ("original", "best-target") if m in runs] + sorted(set(runs) - {"original", "best-target"})
+    if not methods:
+        raise ValueError("no runs with evaluations found")
+    fig, axes = plt.subplots(1, len(methods), figsize=(6 * len(methods), 4.2), sharey=True, squeeze=False)
+    titles = {"original": "(a) original DQN", "best-target": "(b) DQN keeping the best target network"}
+    for ax, method in zip(axes[0], methods):
+        length = min(len(rows) for rows in runs[method])
+        scores = np.array([[float(r["paper_score"]) for r in rows[:length]] for rows in runs[method]])
+        x = np.arange(1, length + 1)
+        for run in scores:
+            ax.plot(x, run, color="gray", alpha=0.35, lw=0.8)
+        ax.fill_between(x, scores.min(0), scores.max(0), alpha=0.25, label="min-max over seeds")
+        ax.plot(x, scores.mean(0), lw=2, label=f"mean of {len(scores)} seeds")
+        if max_score:
+            ax.axhline(max_score, color="k", ls=":", lw=1, label="maximum possible")
+        ax.set_title(titles.get(method, method))
+        ax.set_xlabel("evaluation (test run)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("accumulated reward in the test run")
+    axes[0][0].legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def plot_trajectory(track: Track, path: np.ndarray, out: str | Path, title: str = "") -> None:
+    """Figure 7: the path on the map, coloured by time, walls and centre line drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim.render import base_map
+
+    arena = track.config.arena_m
+    fig, ax = plt.subplots(figsize=(6.4, 6))
+    ax.imshow(base_map(track), extent=(0, arena, 0, arena))
+    breaks = np.flatnonzero(np.hypot(*np.diff(path[:, :2], axis=0).T) > 0.3) + 1  # restarts
+    t = np.arange(len(path))
+    for segment, times in zip(np.split(path, breaks), np.split(t, breaks)):
+        points = ax.scatter(segment[:, 0], segment[:, 1], c=times, cmap="turbo", s=4, vmin=0, vmax=len(path))
+    fig.colorbar(points, ax=ax, label="step")
+    ax.set_xlim(0, arena)
+    ax.set_ylim(0, arena)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)

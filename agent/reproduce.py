@@ -1,0 +1,114 @@
+"""``dqnbot reproduce``: the paper's comparison, 5 seeds x {original, best-target}, paper preset.
+
+Runs go to ``OUT/<method>/seed<N>`` as separate ``dqnbot train`` processes, at most ``jobs`` at
+a time, each with an equal share of the CPU threads. Finished runs are skipped and partial
+ones resumed, so the command can be stopped and started again at will.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from robot_bridge.errors import UserError
+
+METHODS = ("original", "best-target")
+SEEDS = (0, 1, 2, 3, 4)
+
+# Overrides of the paper preset per budget. "full" is the paper's setting; "short" fits an
+# afternoon on a 2-core CPU with --jobs 2; "smoke" checks the whole path in seconds.
+BUDGETS: dict[str, dict] = {
+    "full": {"total_steps": 510_000},
+    "short": {"total_steps": 60_000},
+    "smoke": {
+        "total_steps": 400,
+        "dqn": {"buffer_size": 2000, "learning_starts": 100, "target_update_interval": 50},
+        "evaluation": {"interval": 60, "steps": 60},
+    },
+}
+
+
+@dataclass
+class RunSpec:
+    method: str
+    seed: int
+    folder: Path
+
+    @property
+    def label(self) -> str:
+        return f"{self.method} seed {self.seed}"
+
+
+def run_specs(out: Path, seeds=SEEDS) -> list[RunSpec]:
+    return [RunSpec(method, seed, out / method / f"seed{seed}") for method in METHODS for seed in seeds]
+
+
+def progress_of(run: RunSpec) -> dict:
+    try:
+        return json.loads((run.folder / "progress.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {"step": 0, "total": None, "done": False}
+
+
+def _toml(overrides: dict, prefix: str = "") -> str:
+    """A tiny TOML writer for nested tables of scalars (the budgets)."""
+    scalars = [f"{k} = {json.dumps(v)}" for k, v in overrides.items() if not isinstance(v, dict)]
+    tables = [_toml(v, f"{prefix}{k}.") for k, v in overrides.items() if isinstance(v, dict)]
+    head = [f"[{prefix[:-1]}]"] if prefix and scalars else []
+    return "\n".join(head + scalars + tables) + "\n"
+
+
+def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str = "cpu", show_progress: bool = True) -> list[RunSpec]:
+    from tqdm import tqdm
+
+    if budget not in BUDGETS:
+        raise UserError(f"--budget must be one of {', '.join(BUDGETS)}, got {budget!r}")
+    if jobs < 1:
+        raise UserError(f"--jobs must be at least 1, got {jobs}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    from agent.config import preset
+
+    preset("paper", BUDGETS[budget])  # validate before starting anything
+    config_file = out / f"budget-{budget}.toml"
+    config_file.write_text(_toml(BUDGETS[budget]))
+    runs = run_specs(out, seeds)
+    pending = [r for r in runs if not progress_of(r).get("done")]
+    skipped = len(runs) - len(pending)
+    threads = max(1, (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) // jobs)
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "DQNBOT_TORCH_THREADS": str(threads)}
+    total = len(runs) * int(BUDGETS[budget]["total_steps"])
+    running: list[tuple[RunSpec, subprocess.Popen]] = []
+    failed: list[str] = []
+    bar = tqdm(total=total, unit="step", desc=f"reproduce ({budget}, {len(runs)} runs, {skipped} already done)", disable=not show_progress, dynamic_ncols=True)
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                run = pending.pop(0)
+                resume = (run.folder / "checkpoint.pt").exists()
+                command = [sys.executable, "-m", "agent.cli", "train", "--out", str(run.folder), "--quiet", "--device", device]
+                command += ["--resume"] if resume else ["--preset", "paper", "--method", run.method, "--seed", str(run.seed), "--config", str(config_file)]
+                run.folder.parent.mkdir(parents=True, exist_ok=True)
+                log = open(run.folder.parent / f"seed{run.seed}.log", "a")
+                running.append((run, subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)))
+            time.sleep(1.0)
+            for run, process in list(running):
+                if process.poll() is not None:
+                    running.remove((run, process))
+                    if process.returncode != 0:
+                        failed.append(f"{run.label} (exit {process.returncode}, see {run.folder.parent / f'seed{run.seed}.log'})")
+            bar.n = sum(min(progress_of(r)["step"], int(BUDGETS[budget]["total_steps"])) for r in runs)
+            active = ", ".join(f"{r.label} {progress_of(r)['step']}" for r, _ in running)
+            bar.set_postfix_str(active, refresh=True)
+    finally:
+        for _, process in running:
+            process.terminate()
+        bar.close()
+    if failed:
+        raise UserError("runs failed: " + "; ".join(failed))
+    return runs

@@ -1,0 +1,194 @@
+"""``dqnbot run``: drive any robot, simulated or real, with an exported policy. No torch.
+
+A loop of small parts, donkeycar style: **sensors** (the latest camera frame and scan from
+zenoh, stale and out-of-order samples dropped), **policy** (the training pipeline's numpy
+preprocessing, then onnxruntime), **command** (the action's twist on ``cmd_vel``, with a
+sequence number) and a **supervisor** that ticks every period T: it stops the robot when
+frames stop coming (about 2.5 T), warns when the loop overruns its period, and prints a
+status line once a second. A decision is made as soon as a new frame arrives, at most one
+per frame, so the latency from frame to command is the loop's own work.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agent.preprocess import FrameStack, ObservationConfig, Preprocessor
+from robot_bridge import protocol
+from robot_bridge.modelspec import ModelError, ModelSpec
+from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
+from robot_bridge.protocol import Keys
+
+
+class OnnxPolicy:
+    """An exported model with its own preprocessing: camera image in, action out."""
+
+    def __init__(self, path: str | Path, threads: int = 1):
+        import onnxruntime
+
+        path = Path(path)
+        if not path.is_file():
+            raise ModelError(f"{path}: no such model file")
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+        try:
+            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        except Exception as error:
+            raise ModelError(f"{path}: not a loadable ONNX model ({type(error).__name__})") from None
+        self.spec = ModelSpec.from_metadata(self.session.get_modelmeta().custom_metadata_map, str(path))
+        self.input_name = self.session.get_inputs()[0].name
+        h, w = self.spec.frame_shape
+        self.preprocess = Preprocessor(ObservationConfig(self.spec.frame_stack, h, w), tuple(self.spec.image_shape))
+        self.frames = FrameStack(1, self.spec.frame_stack, (h, w))
+        self.table = np.array([[a["linear"], a["angular"]] for a in self.spec.actions])
+        self._fresh = True
+
+    def q_values(self, stacks: np.ndarray) -> np.ndarray:
+        return self.session.run(None, {self.input_name: stacks})[0]
+
+    def reset(self) -> None:
+        self._fresh = True
+
+    def __call__(self, observation: dict[str, np.ndarray]) -> int:
+        frame = self.preprocess(observation["camera"][None])
+        if self._fresh:
+            self.frames.reset(frame)
+            self._fresh = False
+        else:
+            self.frames.push(frame)
+        return int(self.q_values(self.frames.stack).argmax())
+
+
+def check_sensors(spec: ModelSpec, camera: protocol.CameraFrame | None, scan: protocol.Scan | None) -> None:
+    """Refuse to drive a robot whose sensors do not match what the model was trained on."""
+    if camera is not None and list(camera.image.shape) != list(spec.image_shape):
+        raise ModelError(f"the robot's camera sends {camera.image.shape[1]}x{camera.image.shape[0]} rgb8, the model expects {spec.image_shape[1]}x{spec.image_shape[0]}")
+    if scan is not None and len(scan.ranges_m) != spec.range_count:
+        raise ModelError(f"the robot's scan has {len(scan.ranges_m)} beams, the model was trained with {spec.range_count}")
+
+
+@dataclass
+class RuntimeStats:
+    decisions: int = 0
+    stale_stops: int = 0
+    overruns: int = 0
+    latencies_ms: list = field(default_factory=list)
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.latencies_ms, q)) if self.latencies_ms else float("nan")
+
+
+class Runtime:
+    def __init__(self, session, keys: Keys, policy: OnnxPolicy, stale_periods: float = 2.5, status_every_s: float = 1.0, out=sys.stderr):
+        self.keys, self.policy, self.out = keys, policy, out
+        self.period_s = policy.spec.period_s
+        self.stale_s = stale_periods * self.period_s
+        self.inbox = Inbox()
+        self.counters = Counters()
+        self.camera_order = protocol.Freshness()
+        self.stats = RuntimeStats()
+        self.sequencer = protocol.Sequencer()
+        self.publishers = Publishers(session, keys, ("cmd_vel",))
+        self.subscribers = [
+            session.declare_subscriber(keys.camera, self.inbox.subscriber("camera")),
+            session.declare_subscriber(keys.scan, self.inbox.subscriber("scan")),
+            session.declare_subscriber(keys.collision, self.inbox.subscriber("collision")),
+        ]
+        self.token = session.liveliness().declare_token(keys.alive("runtime"))
+        self.status = StatusLine("dqnbot run", status_every_s, out)
+        self.last_frame_at = -np.inf
+        self.stopped_for_staleness = False
+        self.scan: protocol.Scan | None = None
+        self._window: list[float] = []
+
+    # --- parts ----------------------------------------------------------------------------
+    def publish(self, linear: float, angular: float) -> None:
+        meta = self.sequencer.next()
+        self.publishers.put("cmd_vel", protocol.Command(linear, angular, meta.stamp_ns), meta)
+
+    def stop_robot(self) -> None:
+        self.publish(0.0, 0.0)
+
+    def decide(self, frame: protocol.CameraFrame, arrived: float) -> None:
+        action = self.policy({"camera": frame.image})
+        linear, angular = self.policy.table[action]
+        self.publish(float(linear), float(angular))
+        latency_ms = 1000 * (time.perf_counter() - arrived)
+        self.stats.decisions += 1
+        self.stats.latencies_ms.append(latency_ms)
+        self._window.append(latency_ms)
+
+    def handle(self, item) -> None:
+        arrived = time.perf_counter()
+        decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
+        if decoded is None:
+            if item.topic == "camera" and self.stats.decisions == 0 and self.counters.by_topic["camera"] >= 5:
+                raise ModelError(f"the robot's camera samples cannot be used ({self.counters.last_reject})")
+            return
+        message, meta = decoded
+        if item.topic == "scan":
+            check_sensors(self.policy.spec, None, message)
+            self.scan = message
+        elif item.topic == "collision":
+            if message.value:  # the episode ended: the next frame starts a new stack
+                self.policy.reset()
+        elif self.camera_order.accept(meta):
+            check_sensors(self.policy.spec, message, None)
+            self.last_frame_at = time.monotonic()
+            if self.stopped_for_staleness:
+                print("dqnbot run: camera frames are back, driving again", file=self.out, flush=True)
+                self.stopped_for_staleness = False
+                self.policy.reset()
+            self.decide(message, arrived)
+        else:
+            self.counters.out_of_order = self.camera_order.out_of_order
+
+    def supervise(self, now: float) -> None:
+        if now - self.last_frame_at > self.stale_s:
+            if not self.stopped_for_staleness:
+                waited = "no camera frame yet" if not np.isfinite(self.last_frame_at) else f"no camera frame for {now - self.last_frame_at:.1f} s"
+                print(f"dqnbot run: {waited}: stopping the robot until frames return", file=self.out, flush=True)
+                self.stats.stale_stops += 1
+                self.stopped_for_staleness = True
+            self.stop_robot()
+        if self.status.due():
+            window = self._window or [float("nan")]
+            self.status.print(
+                f"{len(self._window) / self.status.every_s:.1f} decisions/s | latency p50 {np.percentile(window, 50):.2f} ms, "
+                f"p99 {np.percentile(window, 99):.2f} ms | dropped: {self.counters.rejected} malformed, "
+                f"{self.counters.out_of_order} out of order | overruns {self.stats.overruns}" + (" | STOPPED (stale)" if self.stopped_for_staleness else "")
+            )
+            self._window = []
+
+    def run(self, max_steps: int | None = None, should_stop=lambda: False) -> RuntimeStats:
+        next_tick = time.monotonic() + self.period_s
+        try:
+            while not should_stop() and (max_steps is None or self.stats.decisions < max_steps):
+                item = self.inbox.get(timeout=next_tick - time.monotonic())
+                if item is not None:
+                    self.handle(item)
+                now = time.monotonic()
+                if now >= next_tick:
+                    self.supervise(now)
+                    late = now - next_tick
+                    if late > self.period_s:
+                        self.stats.overruns += 1
+                        print(f"dqnbot run: the loop overran its {1000 * self.period_s:.0f} ms period by {1000 * late:.0f} ms", file=self.out, flush=True)
+                        next_tick = now
+                    next_tick += self.period_s
+        finally:
+            self.stop_robot()
+        return self.stats
+
+    def close(self) -> None:
+        self.token.undeclare()
+        for subscriber in self.subscribers:
+            subscriber.undeclare()
+        self.publishers.undeclare()

@@ -1,0 +1,94 @@
+"""Score a robot from what it publishes: the paper's score over N control steps, on the wire.
+
+Listens to scan, collision and odom (and the simulator's progress, when there is one) and
+groups them by sequence number: one complete group is one control step. The reward is the
+simulator's own function, with "backward" read from the commanded velocity in odom.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.evaluation import EvalMetrics
+from robot_bridge import protocol
+from robot_bridge.errors import UserError
+from robot_bridge.node import Counters, Inbox, decode_incoming
+from robot_bridge.protocol import Keys
+from sim.config import RewardConfig
+from sim.core import is_far, rewards
+
+TOPICS = ("scan", "collision", "odom", "progress")
+REQUIRED = {"scan", "collision", "odom"}
+
+
+@dataclass
+class WireScore:
+    metrics: EvalMetrics
+    path: np.ndarray = field(repr=False)  # (steps, 3) x, y, heading from odom
+
+
+class WireScorer:
+    def __init__(self, session, keys: Keys, reward: RewardConfig | None = None, track_length: float | None = None):
+        self.reward = reward or RewardConfig()
+        self.track_length = track_length
+        self.inbox = Inbox()
+        self.counters = Counters()
+        self.subscribers = [session.declare_subscriber(getattr(keys, t), self.inbox.subscriber(t)) for t in TOPICS]
+
+    def run(self, steps: int, timeout_s: float = 5.0, progress=None) -> WireScore:
+        pending: dict[int, dict] = {}
+        score = paper = collisions = far_steps = backward = 0
+        progress_m = 0.0
+        path = []
+        counted = 0
+        required = set(REQUIRED)  # the simulator also sends progress: from the first one on, wait for it too
+        last_seen = time.monotonic()
+        while counted < steps:
+            item = self.inbox.get(timeout=0.2)
+            if item is None:
+                if time.monotonic() - last_seen > timeout_s:
+                    raise UserError(f"no complete sensor set for {timeout_s} s after {counted} steps: is the robot publishing?")
+                continue
+            last_seen = time.monotonic()
+            decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
+            if decoded is None:
+                continue
+            message, meta = decoded
+            if item.topic == "progress" and "progress" not in required:
+                required.add("progress")
+                pending.clear()  # groups so far could not know they lacked it
+                continue
+            group = pending.setdefault(meta.seq, {})
+            group[item.topic] = message
+            if not required <= group.keys():
+                continue
+            del pending[meta.seq]
+            for old in [s for s in pending if s < meta.seq]:  # a group that never completed
+                del pending[old]
+            scan, collided, odom = group["scan"], group["collision"].value, group["odom"]
+            far = bool(is_far(scan.ranges_m, self.reward))
+            delta = group["progress"].value if "progress" in group else 0.0
+            reward, paper_reward = rewards(self.reward, far, odom.linear < 0, collided, delta)
+            score += float(reward)
+            paper += float(paper_reward)
+            collisions += collided
+            far_steps += far
+            backward += odom.linear < 0
+            progress_m += delta
+            path.append((odom.x, odom.y, odom.heading))
+            counted += 1
+            if progress is not None:
+                progress(counted)
+        metrics = EvalMetrics(
+            steps=steps, score=score, paper_score=paper, collisions=int(collisions), collisions_per_1000=1000.0 * collisions / steps,
+            far_fraction=far_steps / steps, progress_m=progress_m, laps=progress_m / self.track_length if self.track_length else 0.0,
+            backward_fraction=backward / steps,
+        )  # fmt: skip
+        return WireScore(metrics, np.array(path))
+
+    def close(self) -> None:
+        for subscriber in self.subscribers:
+            subscriber.undeclare()

@@ -1,0 +1,121 @@
+"""Runtime latency: camera sample arrival to cmd_vel published, p50 and p99, on loopback; and
+inference alone, onnxruntime against torch eager on the same network and weights (one thread each).
+
+A fake robot publishes camera and scan at ``--rate`` Hz; ``agent.runtime.Runtime`` runs in this
+process and timestamps each decision from the moment the sample leaves zenoh's callback.
+Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
+
+
+MODEL = Path(__file__).parent.parent / "models" / "fast.onnx"
+
+
+def inference_times(model: Path, repeats: int) -> dict:
+    import onnxruntime
+    import torch
+
+    from agent.network import QNetwork
+
+    torch.set_num_threads(1)
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = onnxruntime.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    frames = np.random.default_rng(0).integers(0, 256, (1, 4, 30, 50), dtype=np.uint8)
+    import onnx
+    from onnx import numpy_helper
+
+    network = QNetwork(4, 30, 50).eval()  # the same weights, read back from the ONNX file
+    weights = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in onnx.load(str(model)).graph.initializer}
+    network.load_state_dict({k: weights[k] for k in network.state_dict()})
+    tensor = torch.from_numpy(frames)
+    with torch.inference_mode():
+        assert np.allclose(network(tensor).numpy(), session.run(None, {"frames": frames})[0], atol=1e-3)
+
+    def timed(fn) -> np.ndarray:
+        for _ in range(50):
+            fn()
+        out = np.empty(repeats)
+        for i in range(repeats):
+            start = time.perf_counter()
+            fn()
+            out[i] = time.perf_counter() - start
+        return out * 1000
+
+    ort_ms = timed(lambda: session.run(None, {"frames": frames}))
+    with torch.inference_mode():
+        torch_ms = timed(lambda: network(tensor))
+    return {
+        "onnxruntime_ms_p50": round(float(np.median(ort_ms)), 4),
+        "torch_eager_ms_p50": round(float(np.median(torch_ms)), 4),
+        "torch_over_onnxruntime": round(float(np.median(torch_ms) / np.median(ort_ms)), 2),
+    }
+
+
+def loop_latency(model: Path, frames: int, rate_hz: float) -> dict:
+    import zenoh
+
+    from agent.runtime import OnnxPolicy, Runtime
+    from robot_bridge import protocol
+    from robot_bridge.session import SessionOptions, open_session
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    keys = protocol.Keys()
+    with open_session(SessionOptions(listen=(endpoint,))) as robot, open_session(SessionOptions(connect=(endpoint,))) as brain:
+        publishers = {t: robot.declare_publisher(getattr(keys, t), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[t]))) for t in ("camera", "scan")}
+        runtime = Runtime(brain, keys, OnnxPolicy(model), status_every_s=0, out=open("/dev/null", "w"))
+        stop = threading.Event()
+        thread = threading.Thread(target=runtime.run, kwargs={"should_stop": stop.is_set})
+        thread.start()
+        time.sleep(0.5)
+        rng = np.random.default_rng(0)
+        sequencer = protocol.Sequencer()
+        scan = protocol.encode(protocol.Scan(np.full(8, 0.3, np.float32)))[0]
+        for _ in range(frames):
+            image = rng.integers(0, 256, (30, 50, 3), dtype=np.uint8)
+            meta = sequencer.next().attachment()
+            publishers["scan"].put(scan, attachment=meta)
+            publishers["camera"].put(protocol.encode(protocol.CameraFrame(image))[0], attachment=meta)
+            time.sleep(1.0 / rate_hz)
+        time.sleep(0.2)
+        stop.set()
+        thread.join(10)
+        runtime.close()
+    latencies = np.array(runtime.stats.latencies_ms[10:])
+    return {
+        "frames": frames, "decisions": runtime.stats.decisions, "rate_hz": rate_hz,
+        "arrival_to_cmd_vel_ms_p50": round(float(np.percentile(latencies, 50)), 4),
+        "arrival_to_cmd_vel_ms_p99": round(float(np.percentile(latencies, 99)), 4),
+    }  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--frames", type=int, default=1000)
+    parser.add_argument("--rate", type=float, default=50.0, help="camera frames per second")
+    parser.add_argument("--repeats", type=int, default=2000)
+    args = parser.parse_args()
+    result = {"bench": "runtime_latency", **describe(), "model": MODEL.name}
+    result.update(loop_latency(MODEL, args.frames, args.rate))
+    result.update(inference_times(MODEL, args.repeats))
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""Lockstep over zenoh on loopback: steps/s, and p50/p99 of one command-to-sensors round trip.
+
+A ``dqnbot sim`` node in its own process; this process drives it with the over-zenoh env.
+Prints one JSON line, with the size of each message on the wire.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=3000)
+    args = parser.parse_args()
+
+    from robot_bridge import protocol
+    from robot_bridge.session import SessionOptions
+    from sim.remote_env import RobotNotResponding, ZenohRoadEnv
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    node = subprocess.Popen([sys.executable, "-m", "agent.cli", "sim", "--listen", endpoint, "--status-every", "0"])
+    try:
+        env = ZenohRoadEnv(SessionOptions(connect=(endpoint,)))
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                observation, info = env.reset(seed=0)
+                break
+            except RobotNotResponding:
+                if time.monotonic() > deadline:
+                    raise
+        rng = np.random.default_rng(0)
+        actions = rng.integers(0, 4, args.steps)
+        round_trips = np.empty(args.steps)
+        start = time.perf_counter()
+        for i, action in enumerate(actions):
+            t = time.perf_counter()
+            _, _, terminated, truncated, info = env.step(int(action))
+            round_trips[i] = time.perf_counter() - t
+            if terminated or truncated:
+                env.reset()
+        seconds = time.perf_counter() - start
+        sizes = {
+            "camera": len(protocol.encode(protocol.CameraFrame(observation["camera"]))[0]),
+            "scan": len(protocol.encode(protocol.Scan(observation["range"]))[0]),
+            "collision": len(protocol.encode(protocol.Flag(False))[0]),
+            "odom": len(protocol.encode(protocol.Odometry(1.0, 1.0, 0.0))[0]),
+            "progress": len(protocol.encode(protocol.Number(0.0))[0]),
+            "cmd_vel": len(protocol.encode(protocol.Command(0.25, 0.0))[0]),
+        }
+        env.close()
+    finally:
+        node.terminate()
+        node.wait(10)
+    print(json.dumps({
+        "bench": "zenoh_loop", **describe(), "steps": args.steps,
+        "lockstep_steps_per_s": round(args.steps / seconds, 1),
+        "round_trip_ms_p50": round(1000 * float(np.percentile(round_trips, 50)), 3),
+        "round_trip_ms_p99": round(1000 * float(np.percentile(round_trips, 99)), 3),
+        "message_bytes": sizes, "bytes_per_step": sum(sizes.values()),
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

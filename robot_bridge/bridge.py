@@ -1,0 +1,192 @@
+"""``dqnbot bridge``: the real robot on the wire, exactly like the simulator.
+
+Every period T it reads the camera and the range sensors and publishes camera, scan and
+collision (a bumper, or any range under ``collision_distance_m``). Commands on ``cmd_vel``
+pass the safety gate (fresh, in order, no e-stop), become wheel speeds within the limits,
+slew-limited, and drive the motors as soon as they arrive. The motors stop on the watchdog,
+on an e-stop, on exit, on signals and on any driver error.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+from robot_bridge import protocol
+from robot_bridge.config import RobotConfig
+from robot_bridge.drivers import Camera, DriveTrain, RangeArray
+from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
+from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
+from robot_bridge.protocol import Keys
+from robot_bridge.safety import CommandGate
+
+
+@dataclass
+class Hardware:
+    camera: Camera
+    ranges: RangeArray
+    drive: DriveTrain
+    bumper: object | None = None  # a gpiozero Button, pressed on contact
+
+    def close(self) -> None:
+        for part in (self.drive, self.ranges, self.camera, self.bumper):
+            if part is not None:
+                try:
+                    part.close()
+                except Exception as error:  # closing must not hide what went wrong before
+                    print(f"dqnbot bridge: closing {type(part).__name__}: {error}", file=sys.stderr)
+
+
+def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None) -> Hardware:
+    """The drivers ``robot.toml`` names; ``pin_factory`` and ``i2c_bus`` replace the real ones in tests."""
+    from gpiozero.exc import BadPinFactory
+
+    from robot_bridge.drivers import GpioDriveTrain, HardwareError, HcSr04Array, NoRanges, Vl53l0xArray, open_camera
+
+    try:
+        drive = GpioDriveTrain(config.motors, pin_factory)
+    except BadPinFactory:
+        raise HardwareError("no GPIO here: gpiozero found no pin factory (on a Raspberry Pi: sudo apt install python3-lgpio)") from None
+    try:
+        drive.stop()
+        if config.ranges.kind == "vl53l0x":
+            ranges = Vl53l0xArray(config.ranges, i2c_bus, pin_factory)
+        elif config.ranges.kind == "hcsr04":
+            ranges = HcSr04Array(config.ranges, pin_factory)
+        else:
+            ranges = NoRanges(len(config.ranges.angles_deg))
+        camera = open_camera(config.camera)
+        bumper = None
+        if config.safety.bumper_pin is not None:
+            from gpiozero import Button
+
+            bumper = Button(config.safety.bumper_pin, pull_up=True, pin_factory=pin_factory)
+    except BaseException:
+        drive.close()
+        raise
+    return Hardware(camera, ranges, drive, bumper)
+
+
+class Bridge:
+    def __init__(self, session, keys: Keys, config: RobotConfig, hardware: Hardware, status_every_s: float = 5.0):
+        self.keys, self.config, self.hardware = keys, config, hardware
+        self.period_s = config.period_s
+        self.gate = CommandGate(config.safety.watchdog_periods * config.period_s, config.safety.command_max_age_s)
+        self.slew = SlewLimiter(config.drive)
+        self.inbox = Inbox()
+        self.counters = Counters()
+        self.publishers = Publishers(session, keys, ("camera", "scan", "collision"))
+        self.subscribers = [
+            session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
+            session.declare_subscriber(keys.estop, self.inbox.subscriber("estop")),
+        ]
+        self.token = session.liveliness().declare_token(keys.alive("bridge"))
+        self.sequencer = protocol.Sequencer()
+        self.status = StatusLine("dqnbot bridge", status_every_s)
+        self.steps = 0
+        self.duty = (0.0, 0.0)
+        self._last_drive = time.monotonic()
+
+    def handle(self, item) -> None:
+        decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
+        if decoded is None:
+            return
+        message, meta = decoded
+        if item.topic == "estop":
+            self.gate.set_estop(message.value)
+        elif not self.gate.offer(message, meta):
+            self.counters.out_of_order = self.gate.freshness.out_of_order
+            self.counters.stale = self.gate.freshness.stale
+        self.drive()
+
+    def drive(self) -> None:
+        now = time.monotonic()
+        state = self.gate.output()
+        left, right = twist_to_wheels(state.linear, state.angular, self.config.drive)
+        if state.stopped_by:
+            self.slew.reset()
+            self.duty = (0.0, 0.0)
+            self.hardware.drive.stop()
+        else:
+            left, right = self.slew(left, right, min(now - self._last_drive, self.period_s))
+            self.duty = duties(left, right, self.config.drive)
+            self.hardware.drive.set(*self.duty)
+        self._last_drive = now
+
+    def sense(self) -> None:
+        stamp = protocol.now_ns()
+        image = self.hardware.camera.read()
+        ranges = self.hardware.ranges.read()
+        bumped = bool(self.hardware.bumper.is_pressed) if self.hardware.bumper is not None else False
+        collided = bumped or bool((ranges <= self.config.safety.collision_distance_m).any())
+        meta = self.sequencer.next(stamp)
+        self.publishers.put("camera", protocol.CameraFrame(image, stamp), meta)
+        self.publishers.put("scan", protocol.Scan(ranges, self.config.ranges.min_m, self.config.ranges.max_m, stamp), meta)
+        self.publishers.put("collision", protocol.Flag(collided), meta)
+        self.steps += 1
+
+    def run(self, max_steps: int | None = None, should_stop=lambda: False) -> None:
+        next_tick = time.monotonic()
+        try:
+            while not should_stop() and (max_steps is None or self.steps < max_steps):
+                item = self.inbox.get(timeout=next_tick - time.monotonic())
+                if item is not None:
+                    self.handle(item)
+                    continue
+                self.sense()
+                self.drive()  # the watchdog acts here when commands stop
+                if self.status.due():
+                    state = self.gate.output()
+                    self.status.print(
+                        f"{self.steps} steps | duty L {self.duty[0]:+.2f} R {self.duty[1]:+.2f}"
+                        + (f" | STOPPED: {state.stopped_by}" if state.stopped_by else "")
+                        + f" | rejected {self.counters.rejected}, out of order {self.counters.out_of_order}, stale {self.counters.stale}"
+                    )
+                next_tick += self.period_s
+                if time.monotonic() - next_tick > self.period_s:
+                    next_tick = time.monotonic()
+        finally:
+            self.hardware.drive.stop()
+
+    def close(self) -> None:
+        self.hardware.drive.stop()
+        self.token.undeclare()
+        for subscriber in self.subscribers:
+            subscriber.undeclare()
+        self.publishers.undeclare()
+
+
+def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -> bool:
+    """``dqnbot bridge --check``: what is connected, and a few live readings. Motors do not move."""
+    ok = True
+    try:
+        hardware = hardware_factory(config)
+    except Exception as error:
+        print(f"FAILED: {error}", file=out)
+        return False
+    try:
+        print(f"motors: {config.motors.driver} on GPIO {config.motors.left_pins} (left), {config.motors.right_pins} (right): found, stopped", file=out)
+        for name, read in (("camera", hardware.camera.read), ("ranges", hardware.ranges.read)):
+            try:
+                for i in range(3):
+                    value = read()
+                    if name == "camera":
+                        print(f"camera: {value.shape[1]}x{value.shape[0]} rgb8, mean {value.mean():.0f}", file=out)
+                    else:
+                        text = ", ".join("inf" if not math.isfinite(v) else f"{100 * v:.1f}" for v in value)
+                        print(f"ranges ({config.ranges.kind}) cm: {text}", file=out)
+                    time.sleep(0.05)
+            except Exception as error:
+                ok = False
+                print(f"{name}: FAILED ({error})", file=out)
+        if hardware.bumper is not None:
+            print(f"bumper: {'pressed' if hardware.bumper.is_pressed else 'released'}", file=out)
+    finally:
+        hardware.close()
+    print("all hardware answered" if ok else "some hardware did not answer: see above", file=out)
+    return ok
+
+
+__all__ = ["Bridge", "Hardware", "check", "open_hardware"]

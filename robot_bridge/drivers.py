@@ -1,0 +1,273 @@
+"""Hardware drivers behind three small interfaces: a camera, a range-sensor array, a drive train.
+
+Each driver takes its lowest layer as a parameter (gpiozero's pin factory, an SMBus, an OpenCV
+source), which is all the tests replace.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from robot_bridge.config import CameraConfig, MotorConfig, RangeSensorsConfig
+from robot_bridge.errors import UserError
+
+
+class Camera(Protocol):
+    def read(self) -> np.ndarray: ...  # (height, width, 3) uint8 RGB at the protocol size
+
+    def close(self) -> None: ...
+
+
+class RangeArray(Protocol):
+    def read(self) -> np.ndarray: ...  # (count,) float32 metres from the body's edge, inf if nothing
+
+    def close(self) -> None: ...
+
+
+class DriveTrain(Protocol):
+    def set(self, left: float, right: float) -> None: ...  # signed duty cycles in [-1, 1]
+
+    def stop(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class HardwareError(UserError):
+    """A device that is missing or not answering."""
+
+
+# --- camera ------------------------------------------------------------------------------
+
+
+class OpenCvCamera:
+    """A V4L2 device index, a video file or a stream URL, shrunk to the protocol size with INTER_AREA."""
+
+    def __init__(self, config: CameraConfig):
+        self.config = config
+        source: int | str = int(config.source) if config.source.isdigit() else config.source
+        self.capture = cv2.VideoCapture(source)
+        if not self.capture.isOpened():
+            raise HardwareError(f"camera: cannot open {config.source!r}")
+        if isinstance(source, int):
+            self.capture.set(cv2.CAP_PROP_FRAME_WIDTH, config.capture_width)
+            self.capture.set(cv2.CAP_PROP_FRAME_HEIGHT, config.capture_height)
+
+    def read(self) -> np.ndarray:
+        ok, frame = self.capture.read()
+        if not ok:
+            raise HardwareError(f"camera: no frame from {self.config.source!r}")
+        small = cv2.resize(frame, (self.config.width, self.config.height), interpolation=cv2.INTER_AREA)
+        return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        self.capture.release()
+
+
+class Picamera2Camera:
+    """The Raspberry Pi camera through picamera2 (installed with Raspberry Pi OS)."""
+
+    def __init__(self, config: CameraConfig):
+        from picamera2 import Picamera2
+
+        self.config = config
+        self.camera = Picamera2()
+        size = (config.capture_width, config.capture_height)
+        self.camera.configure(self.camera.create_video_configuration(main={"size": size, "format": "RGB888"}))
+        self.camera.start()
+
+    def read(self) -> np.ndarray:
+        frame = self.camera.capture_array()  # RGB888 arrives in BGR byte order
+        small = cv2.resize(frame, (self.config.width, self.config.height), interpolation=cv2.INTER_AREA)
+        return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        self.camera.stop()
+        self.camera.close()
+
+
+def open_camera(config: CameraConfig) -> Camera:
+    if config.source == "picamera2":
+        try:
+            return Picamera2Camera(config)
+        except ImportError:
+            raise HardwareError("camera: source 'picamera2' but picamera2 is not installed (sudo apt install python3-picamera2)") from None
+    return OpenCvCamera(config)
+
+
+# --- range sensors -----------------------------------------------------------------------
+
+
+class HcSr04Array:
+    """HC-SR04 ultrasonic sensors through gpiozero's DistanceSensor, read one after another."""
+
+    def __init__(self, config: RangeSensorsConfig, pin_factory=None):
+        from gpiozero import DistanceSensor
+
+        self.config = config
+        self.sensors = [
+            DistanceSensor(echo=echo, trigger=trigger, max_distance=config.max_m, queue_len=1, pin_factory=pin_factory)
+            for trigger, echo in zip(config.trigger_pins, config.echo_pins)
+        ]
+
+    def read(self) -> np.ndarray:
+        readings = np.array([sensor.distance for sensor in self.sensors], dtype=np.float32)
+        readings[readings >= self.config.max_m] = np.inf
+        return np.maximum(readings, self.config.min_m)
+
+    def close(self) -> None:
+        for sensor in self.sensors:
+            sensor.close()
+
+
+class VL53L0X:
+    """One ST VL53L0X time-of-flight sensor: identification, address change, single-shot ranging.
+
+    A deliberately small driver: it runs the sensor with its power-on tuning (no SPAD or
+    reference calibration), which ranges to about 1.2 m in the default mode.
+    """
+
+    DEFAULT_ADDRESS = 0x29
+    MODEL_ID, EXPECTED_MODEL = 0xC0, 0xEE
+    SYSRANGE_START = 0x00
+    SYSTEM_INTERRUPT_CLEAR = 0x0B
+    RESULT_INTERRUPT_STATUS = 0x13
+    RESULT_RANGE_MM = 0x1E  # RESULT_RANGE_STATUS + 10, big-endian 16 bits
+    I2C_ADDRESS = 0x8A
+    I2C_MODE = 0x88
+    STOP_VARIABLE = 0x91
+    OUT_OF_RANGE_MM = 8190
+
+    def __init__(self, bus, address: int = DEFAULT_ADDRESS, timeout_s: float = 0.1):
+        self.bus, self.address, self.timeout_s = bus, address, timeout_s
+        model = self._read(self.MODEL_ID)
+        if model != self.EXPECTED_MODEL:
+            raise HardwareError(f"VL53L0X at 0x{address:02x}: model id 0x{model:02x}, expected 0x{self.EXPECTED_MODEL:02x}")
+        self._write(self.I2C_MODE, 0x00)  # standard I2C mode
+        for register, value in ((0x80, 0x01), (0xFF, 0x01), (0x00, 0x00)):
+            self._write(register, value)
+        self.stop_variable = self._read(self.STOP_VARIABLE)
+        for register, value in ((0x00, 0x01), (0xFF, 0x00), (0x80, 0x00)):
+            self._write(register, value)
+
+    def _read(self, register: int) -> int:
+        return self.bus.read_byte_data(self.address, register)
+
+    def _write(self, register: int, value: int) -> None:
+        self.bus.write_byte_data(self.address, register, value)
+
+    def set_address(self, address: int) -> None:
+        self._write(self.I2C_ADDRESS, address & 0x7F)
+        self.address = address
+
+    def range_mm(self) -> int:
+        for register, value in ((0x80, 0x01), (0xFF, 0x01), (0x00, 0x00), (self.STOP_VARIABLE, self.stop_variable), (0x00, 0x01), (0xFF, 0x00), (0x80, 0x00)):
+            self._write(register, value)
+        self._write(self.SYSRANGE_START, 0x01)
+        deadline = time.monotonic() + self.timeout_s
+        while self._read(self.SYSRANGE_START) & 0x01 or not self._read(self.RESULT_INTERRUPT_STATUS) & 0x07:
+            if time.monotonic() > deadline:
+                raise HardwareError(f"VL53L0X at 0x{self.address:02x}: no measurement within {self.timeout_s} s")
+            time.sleep(0.001)
+        high, low = self.bus.read_i2c_block_data(self.address, self.RESULT_RANGE_MM, 2)
+        self._write(self.SYSTEM_INTERRUPT_CLEAR, 0x01)
+        return (high << 8) | low
+
+
+class Vl53l0xArray:
+    """Several VL53L0X on one bus: all held in reset by their XSHUT pins, then woken one by one
+    and each moved to its own address."""
+
+    def __init__(self, config: RangeSensorsConfig, bus=None, pin_factory=None):
+        from gpiozero import DigitalOutputDevice
+
+        self.config = config
+        if bus is None:
+            from smbus2 import SMBus
+
+            try:
+                bus = SMBus(config.i2c_bus)
+            except (FileNotFoundError, PermissionError) as error:
+                raise HardwareError(f"range sensors: cannot open I2C bus {config.i2c_bus} ({error}); enable I2C with raspi-config") from None
+        self.bus = bus
+        self.xshut = [DigitalOutputDevice(pin, initial_value=False, pin_factory=pin_factory) for pin in config.xshut_pins]
+        time.sleep(0.01)
+        self.sensors = []
+        for i, pin in enumerate(self.xshut):
+            pin.on()
+            time.sleep(0.002)
+            try:
+                sensor = VL53L0X(bus)
+            except OSError as error:
+                raise HardwareError(f"range sensor {i} (XSHUT GPIO {config.xshut_pins[i]}): no VL53L0X answers at 0x29 ({error})") from None
+            sensor.set_address(config.first_address + i)
+            self.sensors.append(sensor)
+
+    def read(self) -> np.ndarray:
+        mm = np.array([sensor.range_mm() for sensor in self.sensors], dtype=np.float32)
+        metres = mm / 1000.0  # the sensors sit on the body's edge, where ranges are measured from
+        metres[(mm >= VL53L0X.OUT_OF_RANGE_MM) | (metres > self.config.max_m)] = np.inf
+        return np.maximum(metres, self.config.min_m)
+
+    def close(self) -> None:
+        for pin in self.xshut:
+            pin.off()
+            pin.close()
+
+
+class NoRanges:
+    def __init__(self, count: int):
+        self.count = count
+
+    def read(self) -> np.ndarray:
+        return np.full(self.count, np.inf, np.float32)
+
+    def close(self) -> None:
+        pass
+
+
+# --- motors ------------------------------------------------------------------------------
+
+
+class GpioDriveTrain:
+    """Two DC motors through gpiozero: ``Motor`` (forward/backward PWM pins) or ``PhaseEnableMotor``."""
+
+    def __init__(self, config: MotorConfig, pin_factory=None):
+        from gpiozero import Motor, PhaseEnableMotor
+
+        self.config = config
+
+        def motor(pins):
+            if config.driver == "phase-enable":
+                return PhaseEnableMotor(pins[0], pins[1], pwm=True, pin_factory=pin_factory)
+            return Motor(pins[0], pins[1], pwm=True, pin_factory=pin_factory)
+
+        self.left, self.right = motor(config.left_pins), motor(config.right_pins)
+        for device in self._pwm_devices():
+            device.frequency = config.pwm_frequency_hz
+
+    def _pwm_devices(self):
+        for motor in (self.left, self.right):
+            for name in ("forward_device", "backward_device", "enable_device"):
+                device = getattr(motor, name, None)
+                if device is not None and hasattr(device, "frequency"):
+                    yield device
+
+    def set(self, left: float, right: float) -> None:
+        if not (math.isfinite(left) and math.isfinite(right)):
+            raise ValueError("motor duty cycles must be finite")
+        self.left.value = -left if self.config.invert_left else left
+        self.right.value = -right if self.config.invert_right else right
+
+    def stop(self) -> None:
+        self.left.stop()
+        self.right.stop()
+
+    def close(self) -> None:
+        self.stop()
+        self.left.close()
+        self.right.close()

@@ -1,0 +1,324 @@
+"""The Raspberry Pi bridge on faked hardware: gpiozero mock pins, a fake I2C bus, a video file."""
+
+import math
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+from gpiozero.pins.mock import MockFactory, MockPWMPin, MockTriggerPin
+
+from conftest import dqnbot_process, wait_until
+from fakes import FakeSMBus, FakeVL53L0X
+from robot_bridge import protocol
+from robot_bridge.actions import MotionConfig
+from robot_bridge.bridge import Bridge, check, open_hardware
+from robot_bridge.config import CameraConfig, DriveConfig, MotorConfig, RangeSensorsConfig, RobotConfig
+from robot_bridge.drivers import GpioDriveTrain, HcSr04Array, OpenCvCamera, Vl53l0xArray
+from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
+from robot_bridge.session import SessionOptions, open_session
+from robot_bridge.tomlconfig import ConfigError, from_dict
+
+ACTIONS = MotionConfig().table()
+
+
+@pytest.fixture
+def video(tmp_path):
+    path = str(tmp_path / "camera.avi")
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 5, (320, 240))
+    for i in range(40):
+        frame = np.zeros((240, 320, 3), np.uint8)
+        frame[:, :, 2] = 200  # red in BGR
+        frame[120:, :, :] = 90 + i
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def test_twist_to_wheel_speeds_for_the_four_actions():
+    drive = DriveConfig()
+    forward, right, left, back = (twist_to_wheels(v, w, drive) for v, w in ACTIONS)
+    assert forward == pytest.approx((0.25, 0.25))
+    assert right == pytest.approx((0.35 + 1.152 * 0.065, 0.35 - 1.152 * 0.065), abs=1e-3)  # left wheel faster
+    assert left == pytest.approx(right[::-1], abs=1e-9)
+    assert back == pytest.approx((-0.25, -0.25))
+    fast = twist_to_wheels(5.0, 50.0, drive)  # clamped to the limits, curvature kept
+    assert max(map(abs, fast)) == pytest.approx(drive.full_duty_speed_m_s)
+    assert duties(0.25, -0.5, drive) == pytest.approx((0.5, -1.0))
+    assert duties(0.01, 0.0, DriveConfig(min_duty=0.2)) == pytest.approx((0.2, 0.0))
+
+
+def test_slew_limit():
+    slew = SlewLimiter(DriveConfig(max_acceleration_m_s2=1.0))
+    assert slew(0.5, -0.5, 0.1) == pytest.approx((0.1, -0.1))
+    assert slew(0.5, -0.5, 0.1) == pytest.approx((0.2, -0.2))
+
+
+@pytest.mark.parametrize("driver", ["pwm-pair", "phase-enable"])
+def test_pwm_duty_and_direction_on_each_pin_for_each_action(driver):
+    factory = MockFactory(pin_class=MockPWMPin)
+    config = MotorConfig(driver=driver, invert_right=True)
+    drive = GpioDriveTrain(config, pin_factory=factory)
+    left_a, left_b = (factory.pin(p) for p in config.left_pins)
+    right_a, right_b = (factory.pin(p) for p in config.right_pins)
+    for (v, w), (expect_left, expect_right) in zip(ACTIONS, [(0.5, 0.5), (0.8498, 0.5502), (0.5502, 0.8498), (-0.5, -0.5)]):
+        drive.set(*duties(*twist_to_wheels(v, w, DriveConfig()), DriveConfig()))
+        if driver == "pwm-pair":  # forward pin carries the duty going forward, backward pin going back
+            assert left_a.state == pytest.approx(max(expect_left, 0), abs=1e-3) and left_b.state == pytest.approx(max(-expect_left, 0), abs=1e-3)
+            # the right motor is mounted mirrored: its backward pin drives the robot forward
+            assert right_b.state == pytest.approx(max(expect_right, 0), abs=1e-3) and right_a.state == pytest.approx(max(-expect_right, 0), abs=1e-3)
+        else:  # phase pin = direction, enable pin = duty
+            assert left_b.state == pytest.approx(abs(expect_left), abs=1e-3) and bool(left_a.state) == (expect_left < 0)
+            assert right_b.state == pytest.approx(abs(expect_right), abs=1e-3) and bool(right_a.state) == (expect_right > 0)
+    drive.stop()
+    assert all(p.state == 0 for p in (left_a, left_b, right_a, right_b) if driver == "pwm-pair") or driver == "phase-enable"
+    drive.close()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # gpiozero's own reader thread, at close
+def test_hcsr04_through_mock_trigger_pins():
+    factory = MockFactory()
+    config = RangeSensorsConfig(kind="hcsr04", angles_deg=(0.0, 90.0), trigger_pins=(20, 21), echo_pins=(26, 27))
+    for trigger, echo, seconds in ((20, 26, 0.3 / 343.26 * 2), (21, 27, 0.06)):  # 30 cm, and nothing in range
+        factory.pin(trigger, pin_class=MockTriggerPin, echo_pin=factory.pin(echo), echo_time=seconds)
+    sensors = HcSr04Array(config, pin_factory=factory)
+    try:
+        readings = np.array([sensors.read() for _ in range(5)])
+        assert np.median(readings[:, 0]) == pytest.approx(0.30, abs=0.05)
+        assert np.isinf(readings[:, 1]).all()
+    finally:
+        sensors.close()
+
+
+def _vl53l0x(factory, distances_mm):
+    config = RangeSensorsConfig()
+    devices = [FakeVL53L0X(factory.pin(pin), mm) for pin, mm in zip(config.xshut_pins, distances_mm)]
+    return config, FakeSMBus(devices), devices
+
+
+def test_vl53l0x_sensors_get_their_own_addresses_and_read_their_distances():
+    factory = MockFactory()
+    config, bus, devices = _vl53l0x(factory, [150, 300, 8190, 50, 700, 701, 10, 5])
+    sensors = Vl53l0xArray(config, bus=bus, pin_factory=factory)
+    assert [d.address for d in devices] == [0x30 + i for i in range(8)]
+    assert sensors.read().tolist() == pytest.approx([0.15, 0.30, math.inf, 0.05, 0.70, math.inf, 0.01, 0.01])
+    sensors.close()
+
+
+def test_vl53l0x_that_does_not_answer_is_a_clear_error():
+    from robot_bridge.drivers import HardwareError
+
+    factory = MockFactory()
+    config, bus, devices = _vl53l0x(factory, [100] * 8)
+    del bus.devices[3]
+    with pytest.raises(HardwareError, match=r"range sensor 3 \(XSHUT GPIO 16\)"):
+        Vl53l0xArray(config, bus=bus, pin_factory=factory)
+
+
+def test_camera_reads_a_video_file_at_the_protocol_size(video):
+    camera = OpenCvCamera(CameraConfig(source=video))
+    frame = camera.read()
+    assert frame.shape == (30, 50, 3) and frame.dtype == np.uint8
+    assert frame[:10, :, 0].mean() > 150 and frame[:10, :, 2].mean() < 50  # RGB order
+    camera.close()
+
+
+def test_robot_toml_validation_names_the_field():
+    with pytest.raises(ConfigError, match=r"motors.left_pins: GPIO 40"):
+        from_dict(RobotConfig, {"motors": {"left_pins": [40, 13]}})
+    with pytest.raises(ConfigError, match="GPIO 5 used twice"):
+        from_dict(RobotConfig, {"motors": {"left_pins": [5, 13]}})
+    with pytest.raises(ConfigError, match="drive.wheel_base_m: must be positive"):
+        from_dict(RobotConfig, {"drive": {"wheel_base_m": 0}})
+
+
+def _hardware(video, factory, distances=(300,) * 8):
+    config = RobotConfig(camera=CameraConfig(source=video))
+    _, bus, _ = _vl53l0x(factory, list(distances))
+    return config, open_hardware(config, pin_factory=factory, i2c_bus=bus)
+
+
+class LoopingCamera(OpenCvCamera):
+    def read(self):
+        try:
+            return super().read()
+        except Exception:
+            self.capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
+            return super().read()
+
+
+@pytest.fixture
+def bridge(endpoint, video):
+    factory = MockFactory(pin_class=MockPWMPin)
+    config, hardware = _hardware(video, factory)
+    hardware.camera = LoopingCamera(config.camera)
+    session = open_session(SessionOptions(listen=(endpoint,)))
+    node = Bridge(session, protocol.Keys(), config, hardware, status_every_s=0)
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, kwargs={"should_stop": stop.is_set})
+    thread.start()
+    pins = [factory.pin(p) for p in config.motors.left_pins + config.motors.right_pins]
+    yield node, pins, stop
+    stop.set()
+    thread.join(10)
+    node.close()
+    session.close()
+    hardware.close()
+
+
+def _commander(endpoint):
+    import zenoh
+
+    session = open_session(SessionOptions(connect=(endpoint,)))
+    publishers = {
+        "cmd_vel": session.declare_publisher(protocol.Keys().cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED))),
+        "estop": session.declare_publisher(protocol.Keys().estop, encoding=zenoh.Encoding(protocol.encoding_for(protocol.BOOL))),
+    }
+    sequencer = protocol.Sequencer()
+
+    def send(topic, message, stamp=None):
+        publishers[topic].put(protocol.encode(message)[0], attachment=sequencer.next(stamp).attachment())
+
+    return session, send
+
+
+def test_bridge_publishes_sensors_and_obeys_fresh_commands_only(endpoint, bridge):
+    node, pins, _ = bridge
+    session, send = _commander(endpoint)
+    received = []
+    session.declare_subscriber(protocol.Keys().scan, lambda s: received.append(s.payload.to_bytes()))
+    try:
+        assert wait_until(lambda: len(received) >= 3)
+        scan = protocol.decode(received[-1], protocol.encoding_for(protocol.LASER_SCAN), protocol.LASER_SCAN)
+        assert scan.ranges_m.tolist() == pytest.approx([0.3] * 8)
+        send("cmd_vel", protocol.Command(*ACTIONS[0]))
+        assert wait_until(lambda: pins[0].state > 0.3)  # forward: left forward pin driven
+        send("cmd_vel", protocol.Command(-0.25, 0.0), stamp=protocol.now_ns() - 5_000_000_000)  # stale by 5 s
+        time.sleep(0.1)
+        assert pins[0].state > 0.3 and node.gate.freshness.stale == 1
+        assert wait_until(lambda: max(p.state for p in pins) == 0, timeout=2.0)  # watchdog: 2.5 x 0.2 s
+        assert node.gate.watchdog_stops == 1
+        send("cmd_vel", protocol.Command(*ACTIONS[0]))
+        assert wait_until(lambda: pins[0].state > 0.3)
+        send("estop", protocol.Flag(True))
+        assert wait_until(lambda: max(p.state for p in pins) == 0, timeout=1.0)
+        send("cmd_vel", protocol.Command(*ACTIONS[0]))
+        time.sleep(0.2)
+        assert max(p.state for p in pins) == 0  # latched
+        send("estop", protocol.Flag(False))
+        send("cmd_vel", protocol.Command(*ACTIONS[0]))
+        assert wait_until(lambda: pins[0].state > 0.3)
+    finally:
+        session.close()
+
+
+def test_motors_stop_on_exit(endpoint, bridge):
+    node, pins, stop = bridge
+    session, send = _commander(endpoint)
+    send("cmd_vel", protocol.Command(*ACTIONS[3]))
+    assert wait_until(lambda: pins[1].state > 0.3)  # backward: left backward pin
+    stop.set()
+    assert wait_until(lambda: max(p.state for p in pins) == 0, timeout=2.0)
+    session.close()
+
+
+def test_motors_stop_on_a_driver_error(endpoint, video):
+    factory = MockFactory(pin_class=MockPWMPin)
+    config, hardware = _hardware(video, factory)
+
+    def broken():
+        raise OSError("camera unplugged")
+
+    with open_session(SessionOptions(listen=(endpoint,))) as session:
+        node = Bridge(session, protocol.Keys(), config, hardware, status_every_s=0)
+        hardware.drive.set(0.5, 0.5)
+        hardware.camera.read = broken
+        with pytest.raises(OSError, match="unplugged"):
+            node.run()
+        assert all(factory.pin(p).state == 0 for p in config.motors.left_pins + config.motors.right_pins)
+        node.close()
+    hardware.close()
+
+
+def test_end_to_end_the_runtime_moves_the_motors_and_they_stop_when_it_dies(endpoint, bridge):
+    from test_runtime import MODEL
+
+    node, pins, _ = bridge
+    runtime = dqnbot_process("run", "--model", str(MODEL), "--connect", endpoint, "--status-every", "0")
+    try:
+        assert wait_until(lambda: max(p.state for p in pins) > 0.2, timeout=30)
+        runtime.kill()
+        killed = time.monotonic()
+        assert wait_until(lambda: max(p.state for p in pins) == 0, timeout=2.0)
+        assert time.monotonic() - killed <= 2.5 * 0.2 + 0.3
+    finally:
+        runtime.kill()
+
+
+def test_check_lists_the_hardware(video, capsys):
+    import io
+
+    factory = MockFactory(pin_class=MockPWMPin)
+    config = RobotConfig(camera=CameraConfig(source=video))
+    _, bus, _ = _vl53l0x(factory, [120] * 8)
+    out = io.StringIO()
+    assert check(config, lambda c: open_hardware(c, pin_factory=factory, i2c_bus=bus), out=out)
+    text = out.getvalue()
+    assert "camera: 50x30 rgb8" in text and "ranges (vl53l0x) cm: 12.0, 12.0" in text and "all hardware answered" in text
+
+
+def _zenoh_file(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_only_the_runtimes_credentials_may_drive(endpoint, video, tmp_path):
+    """The documented ACL config (docs/examples): the runtime drives, an observer cannot, and a
+    session without credentials is refused."""
+    import zenoh
+
+    from conftest import ROOT
+
+    examples = f"{ROOT}/docs/examples"
+    dictionary = _zenoh_file(tmp_path, "credentials.txt", open(f"{examples}/credentials.txt").read())
+    bridge_config = _zenoh_file(tmp_path, "bridge.json5", open(f"{examples}/bridge-acl.json5").read().replace('"credentials.txt"', f'"{dictionary}"'))
+    runtime_config = f"{examples}/runtime.json5"
+    observer_config = _zenoh_file(tmp_path, "observer.json5", open(runtime_config).read().replace('"runtime"', '"observer"').replace("change-me-runtime", "change-me-observer"))
+
+    factory = MockFactory(pin_class=MockPWMPin)
+    config, hardware = _hardware(video, factory)
+    hardware.camera = LoopingCamera(config.camera)
+    pins = [factory.pin(p) for p in config.motors.left_pins + config.motors.right_pins]
+    session = open_session(SessionOptions(listen=(endpoint,), zenoh_config=bridge_config))
+    node = Bridge(session, protocol.Keys(), config, hardware, status_every_s=0)
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, kwargs={"should_stop": stop.is_set})
+    thread.start()
+    try:
+        def drive_as(zenoh_config):
+            with open_session(SessionOptions(connect=(endpoint,), zenoh_config=zenoh_config)) as client:
+                publisher = client.declare_publisher(protocol.Keys().cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED)))
+                sequencer = protocol.Sequencer(start=int(time.time() * 1e6))
+                seen_scan = []
+                client.declare_subscriber(protocol.Keys().scan, lambda s: seen_scan.append(1))
+                wait_until(lambda: len(seen_scan) > 2, timeout=5)
+                for _ in range(10):
+                    publisher.put(protocol.encode(protocol.Command(0.25, 0.0))[0], attachment=sequencer.next().attachment())
+                    time.sleep(0.05)
+                moved = max(p.state for p in pins) > 0.3
+                return moved, len(seen_scan) > 2
+
+        moved, connected = drive_as(observer_config)
+        assert connected and not moved  # an observer sees the robot but cannot drive it
+        moved, connected = drive_as(None)
+        assert not connected and not moved  # no credentials: no session with the robot
+        moved, connected = drive_as(runtime_config)
+        assert connected and moved
+    finally:
+        stop.set()
+        thread.join(10)
+        node.close()
+        session.close()
+        hardware.close()
