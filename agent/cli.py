@@ -343,7 +343,8 @@ def cmd_plot(args: argparse.Namespace) -> None:
                 observation, _ = env.reset()
                 policy.reset()
                 path.append(env.sim.poses()[0].copy())
-        plots.plot_trajectory(env.sim.track, np.array(path), out, f"{label}: {args.steps} steps, score {score:.0f}")
+        plots.plot_trajectory(env.sim.track, np.array(path), out, f"{args.steps} steps, paper score {score:.0f}")
+        print(f"{label}: {args.steps} steps, paper score {score:.0f}")
     else:
         runs = plots.load_runs(args.runs)
         if not runs:

@@ -60,13 +60,15 @@ class DQN:
         self.memory_format = torch.channels_last if device.type == "cpu" else torch.contiguous_format
         self.online.to(memory_format=self.memory_format)
         self.target.to(memory_format=self.memory_format)
+        if self.bf16:  # the target only ever runs forward: keep it in bf16, not cast at every use
+            self.target.to(torch.bfloat16)
         if device.type == "cuda":
             torch.backends.cudnn.benchmark = True
             torch.backends.cuda.matmul.allow_tf32 = True
             torch.backends.cudnn.allow_tf32 = True
         params = self.online.parameters()
         if config.optimizer == "adam":
-            self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=1.5e-4)
+            self.optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=1.5e-4, fused=True)
         elif config.optimizer == "rmsprop":
             self.optimizer = torch.optim.RMSprop(params, lr=config.learning_rate, alpha=0.95, eps=0.01)
         else:

@@ -14,13 +14,15 @@ class QNetwork(nn.Module):
     def __init__(self, frame_stack: int, height: int, width: int, num_actions: int = 4, hidden: int = 256):
         super().__init__()
         self.input_shape = (frame_stack, height, width)
+        # ReLU after the pooling: the same function as before it (ReLU is monotonic), on a
+        # quarter of the values.
         self.features = nn.Sequential(
             nn.Conv2d(frame_stack, 32, kernel_size=8),
-            nn.ReLU(),
             nn.MaxPool2d(2),
+            nn.ReLU(),
             nn.Conv2d(32, 32, kernel_size=8),
-            nn.ReLU(),
             nn.MaxPool2d(2),
+            nn.ReLU(),
             nn.Flatten(),
         )
         try:

@@ -126,7 +126,6 @@ class Runtime:
         self._window.append(latency_ms)
 
     def handle(self, item) -> None:
-        arrived = time.perf_counter()
         decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
         if decoded is None:
             if item.topic == "camera" and self.stats.decisions == 0 and self.counters.by_topic["camera"] >= 5:
@@ -146,7 +145,7 @@ class Runtime:
                 print("dqnbot run: camera frames are back, driving again", file=self.out, flush=True)
                 self.stopped_for_staleness = False
                 self.policy.reset()
-            self.decide(message, arrived)
+            self.decide(message, item.arrived)
         else:
             self.counters.out_of_order = self.camera_order.out_of_order
 

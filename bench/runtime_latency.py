@@ -1,8 +1,9 @@
 """Runtime latency: camera sample arrival to cmd_vel published, p50 and p99, on loopback; and
 inference alone, onnxruntime against torch eager on the same network and weights (one thread each).
 
-A fake robot publishes camera and scan at ``--rate`` Hz; ``agent.runtime.Runtime`` runs in this
-process and timestamps each decision from the moment the sample leaves zenoh's callback.
+A fake robot in its own process publishes camera and scan at ``--rate`` Hz; ``agent.runtime.Runtime``
+runs in this process and times each decision from the moment zenoh's callback handed the camera
+sample over to the moment its command was published.
 Prints one JSON line.
 """
 
@@ -66,8 +67,30 @@ def inference_times(model: Path, repeats: int) -> dict:
     }
 
 
+ROBOT = """
+import sys, time, numpy as np, zenoh
+from robot_bridge import protocol
+from robot_bridge.session import SessionOptions, open_session
+endpoint, frames, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+keys = protocol.Keys()
+with open_session(SessionOptions(listen=(endpoint,))) as robot:
+    pubs = {t: robot.declare_publisher(getattr(keys, t), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[t])), express=True)
+            for t in ("camera", "scan")}
+    time.sleep(2.0)
+    rng, sequencer = np.random.default_rng(0), protocol.Sequencer()
+    scan = protocol.encode(protocol.Scan(np.full(8, 0.3, np.float32)))[0]
+    for _ in range(frames):
+        meta = sequencer.next().attachment()
+        pubs["scan"].put(scan, attachment=meta)
+        pubs["camera"].put(protocol.encode(protocol.CameraFrame(rng.integers(0, 256, (30, 50, 3), dtype=np.uint8)))[0], attachment=meta)
+        time.sleep(1.0 / rate)
+    time.sleep(0.5)
+"""
+
+
 def loop_latency(model: Path, frames: int, rate_hz: float) -> dict:
-    import zenoh
+    """A fake robot in its own process publishes camera and scan; the runtime runs here."""
+    import subprocess
 
     from agent.runtime import OnnxPolicy, Runtime
     from robot_bridge import protocol
@@ -76,25 +99,13 @@ def loop_latency(model: Path, frames: int, rate_hz: float) -> dict:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    keys = protocol.Keys()
-    with open_session(SessionOptions(listen=(endpoint,))) as robot, open_session(SessionOptions(connect=(endpoint,))) as brain:
-        publishers = {t: robot.declare_publisher(getattr(keys, t), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[t]))) for t in ("camera", "scan")}
-        runtime = Runtime(brain, keys, OnnxPolicy(model), status_every_s=0, out=open("/dev/null", "w"))
-        stop = threading.Event()
-        thread = threading.Thread(target=runtime.run, kwargs={"should_stop": stop.is_set})
+    robot = subprocess.Popen([sys.executable, "-c", ROBOT, endpoint, str(frames), str(rate_hz)])
+    time.sleep(0.5)
+    with open_session(SessionOptions(connect=(endpoint,))) as brain:
+        runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model), status_every_s=0, out=open("/dev/null", "w"))
+        thread = threading.Thread(target=runtime.run, kwargs={"should_stop": lambda: robot.poll() is not None})
         thread.start()
-        time.sleep(0.5)
-        rng = np.random.default_rng(0)
-        sequencer = protocol.Sequencer()
-        scan = protocol.encode(protocol.Scan(np.full(8, 0.3, np.float32)))[0]
-        for _ in range(frames):
-            image = rng.integers(0, 256, (30, 50, 3), dtype=np.uint8)
-            meta = sequencer.next().attachment()
-            publishers["scan"].put(scan, attachment=meta)
-            publishers["camera"].put(protocol.encode(protocol.CameraFrame(image))[0], attachment=meta)
-            time.sleep(1.0 / rate_hz)
-        time.sleep(0.2)
-        stop.set()
+        robot.wait()
         thread.join(10)
         runtime.close()
     latencies = np.array(runtime.stats.latencies_ms[10:])

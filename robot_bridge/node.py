@@ -22,6 +22,7 @@ class Incoming:
     encoding: str
     attachment: bytes | None
     query: object = None  # for queries: the zenoh Query, to reply to from the loop
+    arrived: float = field(default_factory=time.perf_counter)  # when zenoh handed it over
 
 
 class Inbox:
