@@ -9,19 +9,17 @@ import torch
 
 from agent.config import TrainConfig
 from agent.network import QNetwork
-from agent.preprocess import FrameStack, Preprocessor
+from agent.preprocess import Preprocessor, RobotFrames
 
 QValues = Callable[[np.ndarray], torch.Tensor]  # (N, k, h, w) uint8 frames -> (N, 4) Q-values
 
 
 class TorchPolicy:
     def __init__(self, config: TrainConfig, q_values: QValues, epsilon: float = 0.0, seed: int = 0):
-        self.preprocess = Preprocessor(config.observation, config.sim.image_shape)
-        self.frames = FrameStack(1, config.observation.frame_stack, self.preprocess.frame_shape)
+        self.frames = RobotFrames(config.observation, config.sim.image_shape)
         self.q_values = q_values
         self.epsilon = epsilon
         self.rng = np.random.default_rng(seed)
-        self._fresh = True
 
     @classmethod
     def from_state(cls, config: TrainConfig, state: dict, device: str = "cpu", epsilon: float = 0.0) -> "TorchPolicy":
@@ -37,15 +35,10 @@ class TorchPolicy:
         return cls(config, q_values, epsilon)
 
     def reset(self) -> None:
-        self._fresh = True
+        self.frames.reset()
 
     def __call__(self, observation: dict[str, np.ndarray]) -> int:
-        frame = self.preprocess(observation["camera"][None])
-        if self._fresh:
-            self.frames.reset(frame)
-            self._fresh = False
-        else:
-            self.frames.push(frame)
+        stack = self.frames(observation["camera"])
         if self.epsilon > 0 and self.rng.random() < self.epsilon:
             return int(self.rng.integers(4))
-        return int(self.q_values(self.frames.stack).argmax(dim=1).item())
+        return int(self.q_values(stack).argmax(dim=1).item())

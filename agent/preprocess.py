@@ -50,6 +50,33 @@ class Preprocessor:
         return np.stack([cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA) for g in gray])
 
 
+class RobotFrames:
+    """One robot's camera images as the network's input: preprocessed, stacked, and started
+    over at each episode (``reset``). Training's evaluation and the runtime both use it."""
+
+    def __init__(self, config: ObservationConfig, image_shape: tuple[int, int, int]):
+        self.preprocess = Preprocessor(config, image_shape)
+        self.frames = FrameStack(1, config.frame_stack, self.preprocess.frame_shape)
+        self._fresh = True
+
+    @property
+    def stack(self) -> np.ndarray:
+        return self.frames.stack
+
+    def reset(self) -> None:
+        self._fresh = True
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """Add a (H, W, 3) camera image; the (1, k, h, w) stack to decide on."""
+        frame = self.preprocess(image[None])
+        if self._fresh:
+            self.frames.reset(frame)
+            self._fresh = False
+        else:
+            self.frames.push(frame)
+        return self.frames.stack
+
+
 class FrameStack:
     """The last k frames of each of N streams, oldest first: ``stack`` is (N, k, h, w) uint8."""
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.preprocess import FrameStack, ObservationConfig, Preprocessor
+from agent.preprocess import ObservationConfig, RobotFrames
 from robot_bridge import protocol
 from robot_bridge.modelspec import ModelError, ModelSpec
 from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
@@ -45,25 +45,17 @@ class OnnxPolicy:
         self.spec = ModelSpec.from_metadata(self.session.get_modelmeta().custom_metadata_map, str(path))
         self.input_name = self.session.get_inputs()[0].name
         h, w = self.spec.frame_shape
-        self.preprocess = Preprocessor(ObservationConfig(self.spec.frame_stack, h, w), tuple(self.spec.image_shape))
-        self.frames = FrameStack(1, self.spec.frame_stack, (h, w))
+        self.frames = RobotFrames(ObservationConfig(self.spec.frame_stack, h, w), tuple(self.spec.image_shape))
         self.table = np.array([[a["linear"], a["angular"]] for a in self.spec.actions])
-        self._fresh = True
 
     def q_values(self, stacks: np.ndarray) -> np.ndarray:
         return self.session.run(None, {self.input_name: stacks})[0]
 
     def reset(self) -> None:
-        self._fresh = True
+        self.frames.reset()
 
     def __call__(self, observation: dict[str, np.ndarray]) -> int:
-        frame = self.preprocess(observation["camera"][None])
-        if self._fresh:
-            self.frames.reset(frame)
-            self._fresh = False
-        else:
-            self.frames.push(frame)
-        return int(self.q_values(self.frames.stack).argmax())
+        return int(self.q_values(self.frames(observation["camera"])).argmax())
 
 
 def check_sensors(spec: ModelSpec, camera: protocol.CameraFrame | None, scan: protocol.Scan | None) -> None:
