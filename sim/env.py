@@ -8,7 +8,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sim.config import SimConfig, TrackConfig
+from robot_bridge.tomlconfig import replace
+from sim.config import SimConfig
 from sim.core import Simulation
 from sim.render import base_map, draw_robot
 
@@ -26,10 +27,7 @@ def observation_space(config: SimConfig) -> spaces.Dict:
 def resolve_config(config: SimConfig | None, track: str | None) -> SimConfig:
     config = config or SimConfig()
     if track is not None and track != config.track.name:
-        from dataclasses import replace
-
-        config = replace(config, track=replace(config.track, name=track))
-        TrackConfig.validate(config.track, "track")
+        config = replace(config, {"track": {"name": track}})
     return config
 
 
