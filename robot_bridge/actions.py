@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_bridge.tomlconfig import check
+from robot_bridge.tomlconfig import check, check_positive
 
 ACTION_NAMES = ("forward", "turn_right", "turn_left", "backward")
 
@@ -29,9 +29,7 @@ class MotionConfig:
 
     def validate(self, path: str) -> None:
         check(self.period_s > 0, f"{path}.period_s", f"must be positive, got {self.period_s}")
-        for name in ("forward_m", "turn_travel_m", "backward_m"):
-            value = getattr(self, name)
-            check(value >= 0, f"{path}.{name}", f"must be zero or positive, got {value}")
+        check_positive(self, path, "forward_m", "turn_travel_m", "backward_m", zero_ok=True)
         check(0 <= self.turn_deg < 180, f"{path}.turn_deg", f"must be in [0, 180), got {self.turn_deg}")
 
     def table(self) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from robot_bridge.tomlconfig import check
+from robot_bridge.tomlconfig import check, check_positive
 
 GPIO_PINS = range(0, 28)
 
@@ -51,9 +51,7 @@ class DriveConfig:
     min_duty: float = 0.0  # duties below this (the motors' dead band) are raised to it
 
     def validate(self, path: str) -> None:
-        for name in ("wheel_base_m", "wheel_radius_m", "full_duty_speed_m_s", "max_linear_m_s", "max_angular_rad_s", "max_acceleration_m_s2", "left_gain", "right_gain"):
-            value = getattr(self, name)
-            check(value > 0, f"{path}.{name}", f"must be positive, got {value}")
+        check_positive(self, path, "wheel_base_m", "wheel_radius_m", "full_duty_speed_m_s", "max_linear_m_s", "max_angular_rad_s", "max_acceleration_m_s2", "left_gain", "right_gain")
         check(0 <= self.min_duty < 1, f"{path}.min_duty", f"must be in [0, 1), got {self.min_duty}")
 
 

@@ -30,6 +30,16 @@ def check(condition: bool, field: str, message: str) -> None:
         raise ConfigError(f"{field}: {message}")
 
 
+def check_positive(instance: Any, path: str, *names: str, zero_ok: bool = False) -> None:
+    """Each named field of ``instance`` must be positive (or zero, with ``zero_ok``)."""
+    for name in names:
+        value = getattr(instance, name)
+        if zero_ok:
+            check(value >= 0, f"{path}.{name}", f"must be zero or positive, got {value}")
+        else:
+            check(value > 0, f"{path}.{name}", f"must be positive, got {value}")
+
+
 def _convert(value: Any, hint: Any, path: str) -> Any:
     origin = typing.get_origin(hint)
     if dataclasses.is_dataclass(hint):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from robot_bridge.actions import MotionConfig
-from robot_bridge.tomlconfig import check
+from robot_bridge.tomlconfig import check, check_positive
 
 
 @dataclass(frozen=True)
@@ -23,9 +23,7 @@ class TrackConfig:
         from sim.track import TRACKS
 
         check(self.name in TRACKS, f"{path}.name", f"unknown track {self.name!r} (known: {', '.join(sorted(TRACKS))})")
-        for name in ("arena_m", "road_width_m", "line_width_m", "wall_height_m", "map_resolution_m"):
-            value = getattr(self, name)
-            check(value > 0, f"{path}.{name}", f"must be positive, got {value}")
+        check_positive(self, path, "arena_m", "road_width_m", "line_width_m", "wall_height_m", "map_resolution_m")
         check(self.line_width_m < self.road_width_m, f"{path}.line_width_m", "must be narrower than the road")
         check(self.map_resolution_m <= 0.02, f"{path}.map_resolution_m", "must be at most 0.02 m to draw the line")
 
@@ -41,9 +39,7 @@ class RobotConfig:
     max_substep_m: float = 0.025
 
     def validate(self, path: str) -> None:
-        for name in ("body_radius_m", "body_height_m", "wheel_radius_m", "wheel_base_m", "max_substep_m"):
-            value = getattr(self, name)
-            check(value > 0, f"{path}.{name}", f"must be positive, got {value}")
+        check_positive(self, path, "body_radius_m", "body_height_m", "wheel_radius_m", "wheel_base_m", "max_substep_m")
         check(self.wheel_base_m <= 2 * self.body_radius_m, f"{path}.wheel_base_m", "must fit inside the body")
         check(self.max_substep_m <= self.body_radius_m, f"{path}.max_substep_m", "must not exceed the body radius, or walls could be tunnelled")
 
@@ -108,9 +104,7 @@ class NoiseConfig:
     pixel_std: float = 0.0
 
     def validate(self, path: str) -> None:
-        for name in ("wheel_speed_std", "range_std_m", "pixel_std"):
-            value = getattr(self, name)
-            check(value >= 0, f"{path}.{name}", f"must be zero or positive, got {value}")
+        check_positive(self, path, "wheel_speed_std", "range_std_m", "pixel_std", zero_ok=True)
 
 
 @dataclass(frozen=True)
