@@ -21,10 +21,11 @@ METHODS = ("original", "best-target")
 SEEDS = (0, 1, 2, 3, 4)
 
 # Overrides of the paper preset per budget. "full" is the paper's setting; "short" fits an
-# afternoon on a 2-core CPU with --jobs 2; "smoke" checks the whole path in seconds.
+# afternoon on a 2-core CPU with --jobs 2; "smoke" checks the whole path in seconds. The long
+# budgets checkpoint the replay buffer too, so a resumed run is the run it would have been.
 BUDGETS: dict[str, dict] = {
-    "full": {"total_steps": 510_000},
-    "short": {"total_steps": 60_000},
+    "full": {"total_steps": 510_000, "checkpoint_replay": True},
+    "short": {"total_steps": 60_000, "checkpoint_replay": True},
     "smoke": {
         "total_steps": 400,
         "dqn": {"buffer_size": 2000, "learning_starts": 100, "target_update_interval": 50},
