@@ -148,15 +148,18 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_sim(args: argparse.Namespace) -> None:
+    from robot_bridge import protocol
     from robot_bridge.session import SessionOptions, open_session
     from sim.node import SimNode
 
     if args.speedup <= 0:
         raise UserError(f"--speedup must be positive, got {args.speedup}")
     options = SessionOptions.from_args(args)
+    config = _sim_config(args)
+    options.check_sample_size(protocol.CameraFrame.sample_bytes(config.image_shape), "the camera's images")
     stop = _stop_on_signals()
     with open_session(options) as session:
-        node = SimNode(session, options.keys, _sim_config(args), lockstep=not args.realtime, seed=args.seed,
+        node = SimNode(session, options.keys, config, lockstep=not args.realtime, seed=args.seed,
                        speedup=args.speedup, status_every_s=args.status_every)  # fmt: skip
         mode = "real-time" if args.realtime else "lockstep"
         print(f"dqnbot sim: {mode} on {', '.join(options.listen + options.connect) or 'default endpoints'}, namespace {options.namespace}", file=sys.stderr, flush=True)
@@ -254,14 +257,25 @@ def cmd_bench_runtime(args: argparse.Namespace) -> None:
     images = rng.integers(0, 256, (64, *policy.spec.image_shape), dtype=np.uint8)
     for image in images[:10]:
         policy({"camera": image})
-    times = []
-    for i in range(args.repeats):
-        start = time.perf_counter()
-        policy({"camera": images[i % len(images)]})
-        times.append(time.perf_counter() - start)
-    times_ms = 1000 * np.array(times)
-    print(json.dumps({"bench": "runtime_decision", "model": str(args.model), "threads": args.threads, "repeats": args.repeats,
-                      "decision_ms_p50": round(float(np.percentile(times_ms, 50)), 4), "decision_ms_p99": round(float(np.percentile(times_ms, 99)), 4)}))  # fmt: skip
+
+    def decisions_ms(count: int, idle_s: float) -> np.ndarray:
+        times = np.empty(count)
+        for i in range(count):
+            time.sleep(idle_s)
+            start = time.perf_counter()
+            policy({"camera": images[i % len(images)]})
+            times[i] = time.perf_counter() - start
+        return 1000 * times
+
+    back_to_back = decisions_ms(args.repeats, 0.0)
+    # On a robot a decision follows an idle period T, with cold caches: measure that as well.
+    period_s = policy.spec.period_s
+    at_period = decisions_ms(max(10, min(args.repeats, int(5.0 / period_s))), period_s)
+    print(json.dumps({
+        "bench": "runtime_decision", "model": str(args.model), "threads": args.threads, "repeats": args.repeats,
+        "decision_ms_p50": round(float(np.percentile(back_to_back, 50)), 4), "decision_ms_p99": round(float(np.percentile(back_to_back, 99)), 4),
+        "period_s": period_s, "decision_after_idle_period_ms_p50": round(float(np.percentile(at_period, 50)), 4),
+    }))  # fmt: skip
 
 
 def cmd_score(args: argparse.Namespace) -> None:
@@ -288,6 +302,7 @@ def cmd_score(args: argparse.Namespace) -> None:
 
 
 def cmd_bridge(args: argparse.Namespace) -> None:
+    from robot_bridge import protocol
     from robot_bridge.bridge import Bridge, check, open_hardware
     from robot_bridge.config import RobotConfig
     from robot_bridge.session import SessionOptions, open_session
@@ -299,6 +314,7 @@ def cmd_bridge(args: argparse.Namespace) -> None:
             raise UserError("hardware check failed")
         return
     options = SessionOptions.from_args(args)
+    options.check_sample_size(protocol.CameraFrame.sample_bytes((config.camera.height, config.camera.width, 3)), "the camera's images")
     stop = _stop_on_signals()
     hardware = open_hardware(config)
     try:

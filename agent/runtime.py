@@ -71,7 +71,8 @@ class RuntimeStats:
     decisions: int = 0
     stale_stops: int = 0
     overruns: int = 0
-    latencies_ms: list = field(default_factory=list)
+    latencies_ms: list = field(default_factory=list)  # camera sample arrival to cmd_vel published
+    decision_ms: list = field(default_factory=list)  # of which: preprocessing, inference and publishing
 
     def percentile(self, q: float) -> float:
         return float(np.percentile(self.latencies_ms, q)) if self.latencies_ms else float("nan")
@@ -109,12 +110,15 @@ class Runtime:
         self.publish(0.0, 0.0)
 
     def decide(self, frame: protocol.CameraFrame, arrived: float) -> None:
+        started = time.perf_counter()
         action = self.policy({"camera": frame.image})
         linear, angular = self.policy.table[action]
         self.publish(float(linear), float(angular))
-        latency_ms = 1000 * (time.perf_counter() - arrived)
+        published = time.perf_counter()
+        latency_ms = 1000 * (published - arrived)
         self.stats.decisions += 1
         self.stats.latencies_ms.append(latency_ms)
+        self.stats.decision_ms.append(1000 * (published - started))
         self._window.append(latency_ms)
 
     def handle(self, item) -> None:

@@ -2,8 +2,11 @@
 inference alone, onnxruntime against torch eager on the same network and weights (one thread each).
 
 A fake robot in its own process publishes camera and scan at ``--rate`` Hz; ``agent.runtime.Runtime``
-runs in this process and times each decision from the moment zenoh's callback handed the camera
-sample over to the moment its command was published.
+runs in this process and times each decision from the moment zenoh's receive thread handed the
+camera sample over to the moment its command was published, on zenoh's default transport and
+then on its low-latency one (``low_latency``). ``decision_in_loop_ms_p50`` is the part spent
+preprocessing, inferring and publishing; compare it with ``onnxruntime_ms_p50``, measured back
+to back: between frames the CPU goes idle and its caches go cold.
 Prints one JSON line.
 """
 
@@ -71,9 +74,9 @@ ROBOT = """
 import sys, time, numpy as np, zenoh
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
-endpoint, frames, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+endpoint, frames, rate, low_latency = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4] == "1"
 keys = protocol.Keys()
-with open_session(SessionOptions(listen=(endpoint,))) as robot:
+with open_session(SessionOptions(listen=(endpoint,), low_latency=low_latency)) as robot:
     pubs = {t: robot.declare_publisher(getattr(keys, t), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[t])), express=True)
             for t in ("camera", "scan")}
     time.sleep(2.0)
@@ -88,7 +91,7 @@ with open_session(SessionOptions(listen=(endpoint,))) as robot:
 """
 
 
-def loop_latency(model: Path, frames: int, rate_hz: float) -> dict:
+def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool) -> dict:
     """A fake robot in its own process publishes camera and scan; the runtime runs here."""
     import subprocess
 
@@ -99,9 +102,9 @@ def loop_latency(model: Path, frames: int, rate_hz: float) -> dict:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    robot = subprocess.Popen([sys.executable, "-c", ROBOT, endpoint, str(frames), str(rate_hz)])
+    robot = subprocess.Popen([sys.executable, "-c", ROBOT, endpoint, str(frames), str(rate_hz), str(int(low_latency))])
     time.sleep(0.5)
-    with open_session(SessionOptions(connect=(endpoint,))) as brain:
+    with open_session(SessionOptions(connect=(endpoint,), low_latency=low_latency)) as brain:
         runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model), status_every_s=0, out=open("/dev/null", "w"))
         thread = threading.Thread(target=runtime.run, kwargs={"should_stop": lambda: robot.poll() is not None})
         thread.start()
@@ -110,9 +113,10 @@ def loop_latency(model: Path, frames: int, rate_hz: float) -> dict:
         runtime.close()
     latencies = np.array(runtime.stats.latencies_ms[10:])
     return {
-        "frames": frames, "decisions": runtime.stats.decisions, "rate_hz": rate_hz,
+        "decisions": runtime.stats.decisions,
         "arrival_to_cmd_vel_ms_p50": round(float(np.percentile(latencies, 50)), 4),
         "arrival_to_cmd_vel_ms_p99": round(float(np.percentile(latencies, 99)), 4),
+        "decision_in_loop_ms_p50": round(float(np.percentile(runtime.stats.decision_ms[10:], 50)), 4),
     }  # fmt: skip
 
 
@@ -122,8 +126,9 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=50.0, help="camera frames per second")
     parser.add_argument("--repeats", type=int, default=2000)
     args = parser.parse_args()
-    result = {"bench": "runtime_latency", **describe(), "model": MODEL.name}
-    result.update(loop_latency(MODEL, args.frames, args.rate))
+    result = {"bench": "runtime_latency", **describe(), "model": MODEL.name, "frames": args.frames, "rate_hz": args.rate}
+    result.update(loop_latency(MODEL, args.frames, args.rate, low_latency=False))
+    result["low_latency"] = loop_latency(MODEL, args.frames, args.rate, low_latency=True)
     result.update(inference_times(MODEL, args.repeats))
     print(json.dumps(result))
 

@@ -1,7 +1,8 @@
 """Lockstep over zenoh on loopback: steps/s, and p50/p99 of one command-to-sensors round trip.
 
-A ``dqnbot sim`` node in its own process; this process drives it with the over-zenoh env.
-Prints one JSON line, with the size of each message on the wire.
+A ``dqnbot sim`` node in its own process; this process drives it with the over-zenoh env,
+first on zenoh's default transport, then on its low-latency one (``--low-latency``, in
+``low_latency``). Prints one JSON line, with the size of each message on the wire.
 """
 
 from __future__ import annotations
@@ -20,12 +21,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from machine import describe  # noqa: E402
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, default=3000)
-    args = parser.parse_args()
-
-    from robot_bridge import protocol
+def lockstep(steps: int, low_latency: bool) -> tuple[dict, dict]:
+    """Drive a ``dqnbot sim`` node in its own process for ``steps`` lockstep steps."""
     from robot_bridge.session import SessionOptions
     from sim.remote_env import RobotNotResponding, ZenohRoadEnv
 
@@ -33,9 +30,10 @@ def main() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
-    node = subprocess.Popen([sys.executable, "-m", "agent.cli", "sim", "--listen", endpoint, "--status-every", "0"])
+    transport = ["--low-latency"] if low_latency else []
+    node = subprocess.Popen([sys.executable, "-m", "agent.cli", "sim", "--listen", endpoint, "--status-every", "0", *transport])
     try:
-        env = ZenohRoadEnv(SessionOptions(connect=(endpoint,)))
+        env = ZenohRoadEnv(SessionOptions(connect=(endpoint,), low_latency=low_latency))
         deadline = time.monotonic() + 30
         while True:
             try:
@@ -45,8 +43,8 @@ def main() -> None:
                 if time.monotonic() > deadline:
                     raise
         rng = np.random.default_rng(0)
-        actions = rng.integers(0, 4, args.steps)
-        round_trips = np.empty(args.steps)
+        actions = rng.integers(0, 4, steps)
+        round_trips = np.empty(steps)
         start = time.perf_counter()
         for i, action in enumerate(actions):
             t = time.perf_counter()
@@ -55,23 +53,37 @@ def main() -> None:
             if terminated or truncated:
                 env.reset()
         seconds = time.perf_counter() - start
-        sizes = {
-            "camera": len(protocol.encode(protocol.CameraFrame(observation["camera"]))[0]),
-            "scan": len(protocol.encode(protocol.Scan(observation["range"]))[0]),
-            "collision": len(protocol.encode(protocol.Flag(False))[0]),
-            "odom": len(protocol.encode(protocol.Odometry(1.0, 1.0, 0.0))[0]),
-            "progress": len(protocol.encode(protocol.Number(0.0))[0]),
-            "cmd_vel": len(protocol.encode(protocol.Command(0.25, 0.0))[0]),
-        }
         env.close()
     finally:
         node.terminate()
         node.wait(10)
-    print(json.dumps({
-        "bench": "zenoh_loop", **describe(), "steps": args.steps,
-        "lockstep_steps_per_s": round(args.steps / seconds, 1),
+    figures = {
+        "lockstep_steps_per_s": round(steps / seconds, 1),
         "round_trip_ms_p50": round(1000 * float(np.percentile(round_trips, 50)), 3),
         "round_trip_ms_p99": round(1000 * float(np.percentile(round_trips, 99)), 3),
+    }
+    return figures, observation
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=3000)
+    args = parser.parse_args()
+
+    from robot_bridge import protocol
+
+    default, observation = lockstep(args.steps, low_latency=False)
+    low_latency, _ = lockstep(args.steps, low_latency=True)
+    sizes = {
+        "camera": len(protocol.encode(protocol.CameraFrame(observation["camera"]))[0]),
+        "scan": len(protocol.encode(protocol.Scan(observation["range"]))[0]),
+        "collision": len(protocol.encode(protocol.Flag(False))[0]),
+        "odom": len(protocol.encode(protocol.Odometry(1.0, 1.0, 0.0))[0]),
+        "progress": len(protocol.encode(protocol.Number(0.0))[0]),
+        "cmd_vel": len(protocol.encode(protocol.Command(0.25, 0.0))[0]),
+    }
+    print(json.dumps({
+        "bench": "zenoh_loop", **describe(), "steps": args.steps, **default, "low_latency": low_latency,
         "message_bytes": sizes, "bytes_per_step": sum(sizes.values()),
     }))  # fmt: skip
 

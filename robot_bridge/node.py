@@ -1,7 +1,10 @@
 """What every zenoh node here shares: an inbox fed by callbacks, publishers, counters.
 
 Callbacks only copy a sample's bytes into the inbox; the node's own loop decodes and acts,
-so no zenoh call ever runs inside a callback. Publishers are declared once and reused.
+so no zenoh call ever runs inside a callback. Because they do so little, they run directly
+on zenoh's receive thread (``indirect=False``, marked unstable in zenoh-python 1.x) instead
+of being handed to a second Python thread first: one thread hand-over per sample, not two.
+Publishers are declared once and reused.
 """
 
 from __future__ import annotations
@@ -27,20 +30,24 @@ class Incoming:
 
 class Inbox:
     def __init__(self, maxsize: int = 8192):
-        self.queue: queue.Queue[Incoming] = queue.Queue(maxsize)
+        self.queue: queue.SimpleQueue[Incoming] = queue.SimpleQueue()
+        self.maxsize = maxsize
         self.overflow = 0
 
     def subscriber(self, topic: str | None):
-        """A callback that queues samples as ``topic`` (None: the sample's own key)."""
+        """A handler that queues samples as ``topic`` (None: the sample's own key)."""
+        import zenoh
 
         def on_sample(sample) -> None:
             attachment = sample.attachment
             name = str(sample.key_expr) if topic is None else topic
             self._put(Incoming(name, sample.payload.to_bytes(), str(sample.encoding), None if attachment is None else attachment.to_bytes()))
 
-        return on_sample
+        return zenoh.handlers.Callback(on_sample, indirect=False)
 
     def queryable(self, topic: str):
+        import zenoh
+
         def on_query(query) -> None:
             payload, attachment = query.payload, query.attachment
             encoding = query.encoding
@@ -51,13 +58,13 @@ class Inbox:
                 )
             )  # fmt: skip
 
-        return on_query
+        return zenoh.handlers.Callback(on_query, indirect=False)
 
     def _put(self, item: Incoming) -> None:
-        try:
-            self.queue.put_nowait(item)
-        except queue.Full:
+        if self.queue.qsize() >= self.maxsize:
             self.overflow += 1
+        else:
+            self.queue.put(item)
 
     def get(self, timeout: float) -> Incoming | None:
         try:

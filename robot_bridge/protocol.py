@@ -141,6 +141,11 @@ class CameraFrame:
     stamp_ns: int = 0
     frame_id: str = "camera"
 
+    @staticmethod
+    def sample_bytes(image_shape: tuple[int, int, int]) -> int:
+        """The size on the wire of one frame of ``image_shape``."""
+        return len(encode(CameraFrame(np.zeros(image_shape, np.uint8)))[0])
+
 
 @dataclass
 class Scan:

@@ -1,8 +1,13 @@
 """One way to open a zenoh session, from the flags every node shares.
 
 ``--namespace``, ``--listen``, ``--connect``, ``--zenoh-config FILE`` (TLS, authentication,
-access control: any zenoh JSON5 config) and ``--multicast`` (scouting is off unless asked,
-so nodes find each other only through the endpoints given).
+access control: any zenoh JSON5 config), ``--multicast`` (scouting is off unless asked,
+so nodes find each other only through the endpoints given) and ``--low-latency``.
+
+``--low-latency`` turns on zenoh's low-latency unicast transport: each sample is written to
+the socket by the thread that puts it, without the batching pipeline and QoS queues. A peer
+without it falls back to the normal transport. It does not fragment, so no sample may exceed
+``LOW_LATENCY_MAX_BYTES``; nodes that publish camera images check theirs at start.
 """
 
 from __future__ import annotations
@@ -15,6 +20,9 @@ from pathlib import Path
 from robot_bridge.errors import UserError
 from robot_bridge.protocol import DEFAULT_NAMESPACE, Keys
 
+# zenoh batches are at most 65,535 bytes; leave room for the message and batch headers.
+LOW_LATENCY_MAX_BYTES = 65_000
+
 
 @dataclass(frozen=True)
 class SessionOptions:
@@ -24,11 +32,21 @@ class SessionOptions:
     zenoh_config: str | None = None
     multicast: bool = False
     mode: str = "peer"
+    low_latency: bool = False
     extra: dict = field(default_factory=dict)  # more config entries, key path -> value
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "SessionOptions":
-        return cls(args.namespace, tuple(args.listen or ()), tuple(args.connect or ()), args.zenoh_config, args.multicast)
+        return cls(args.namespace, tuple(args.listen or ()), tuple(args.connect or ()), args.zenoh_config, args.multicast,
+                   low_latency=args.low_latency)  # fmt: skip
+
+    def check_sample_size(self, nbytes: int, what: str) -> None:
+        """Refuse, before starting, samples the low-latency transport cannot carry."""
+        if self.low_latency and nbytes > LOW_LATENCY_MAX_BYTES:
+            raise UserError(
+                f"--low-latency carries samples up to {LOW_LATENCY_MAX_BYTES:,} bytes (zenoh's low-latency transport does not "
+                f"fragment), but {what} are {nbytes:,} bytes: drop --low-latency or make them smaller"
+            )
 
     @property
     def keys(self) -> Keys:
@@ -42,6 +60,9 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable)")
     group.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config (TLS, authentication, access control); flags apply on top")
     group.add_argument("--multicast", action="store_true", help="also discover peers by UDP multicast scouting (off by default)")
+    group.add_argument("--low-latency", action="store_true",
+                       help=f"zenoh's low-latency transport: lower latency, no QoS priorities, samples up to {LOW_LATENCY_MAX_BYTES:,} bytes; "
+                            "peers without it fall back to the normal transport")  # fmt: skip
 
 
 def zenoh_config(options: SessionOptions):
@@ -63,6 +84,9 @@ def zenoh_config(options: SessionOptions):
     if options.connect:
         config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast))
+    if options.low_latency:
+        config.insert_json5("transport/unicast/lowlatency", "true")
+        config.insert_json5("transport/unicast/qos/enabled", "false")  # the low-latency transport has no QoS queues
     for key, value in options.extra.items():
         config.insert_json5(key, json.dumps(value))
     return config

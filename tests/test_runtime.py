@@ -3,6 +3,7 @@
 import json
 import os
 import signal
+import subprocess
 import sys
 import textwrap
 import threading
@@ -79,6 +80,16 @@ def test_shipped_model_describes_itself():
     assert spec.period_s == 0.2 and spec.preset == "fast"
     graph_input = model.graph.input[0].type.tensor_type
     assert graph_input.elem_type == onnx.TensorProto.UINT8 and graph_input.shape.dim[0].dim_param  # dynamic batch
+
+
+def test_bench_runtime_measures_decisions_back_to_back_and_after_an_idle_period():
+    result = subprocess.run([sys.executable, "-m", "agent.cli", "bench-runtime", "--model", str(MODEL), "--repeats", "12"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout)
+    assert figures["period_s"] == 0.2 and figures["repeats"] == 12
+    assert 0 < figures["decision_ms_p50"] <= figures["decision_ms_p99"]
+    assert figures["decision_after_idle_period_ms_p50"] > 0
 
 
 def test_export_verifies_onnxruntime_against_torch(tmp_path):

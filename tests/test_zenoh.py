@@ -14,8 +14,18 @@ from sim.node import SimNode
 from sim.remote_env import RobotNotResponding, ZenohRoadEnv
 
 
-def _connect_env(endpoint, timeout_s=2.0):
-    return ZenohRoadEnv(SessionOptions(connect=(endpoint,)), timeout_s=timeout_s)
+def _connect_env(endpoint, timeout_s=2.0, low_latency=False):
+    return ZenohRoadEnv(SessionOptions(connect=(endpoint,), low_latency=low_latency), timeout_s=timeout_s)
+
+
+def test_low_latency_refuses_camera_images_it_cannot_carry(tmp_path, endpoint):
+    config = tmp_path / "big-camera.toml"
+    config.write_text("[sim]\n[[sim.cameras]]\nwidth = 320\nheight = 240\n")
+    node = dqnbot_process("sim", "--listen", endpoint, "--config", str(config), "--low-latency")
+    output, _ = node.communicate(timeout=60)
+    assert node.returncode != 0
+    assert "--low-latency carries samples up to 65,000 bytes" in output and "230,452 bytes" in output, output
+    assert "Traceback" not in output
 
 
 def _reset_when_up(env, seed, timeout=20.0):
@@ -28,10 +38,11 @@ def _reset_when_up(env, seed, timeout=20.0):
                 raise
 
 
-def test_over_zenoh_equals_in_process_bit_for_bit(endpoint):
-    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
+@pytest.mark.parametrize("low_latency", [False, True], ids=["default-transport", "low-latency-transport"])
+def test_over_zenoh_equals_in_process_bit_for_bit(endpoint, low_latency):
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0", *(["--low-latency"] if low_latency else []))
     try:
-        env = _connect_env(endpoint)
+        env = _connect_env(endpoint, low_latency=low_latency)
         local = RoadEnv()
         rng = np.random.default_rng(0)
         remote_obs, _ = _reset_when_up(env, seed=7)
