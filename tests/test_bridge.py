@@ -133,6 +133,14 @@ def test_robot_toml_validation_names_the_field():
         from_dict(RobotConfig, {"drive": {"wheel_base_m": 0}})
 
 
+def test_bridge_refuses_low_latency_with_images_it_cannot_carry(tmp_path, endpoint):
+    config = tmp_path / "robot.toml"
+    config.write_text("[camera]\nwidth = 320\nheight = 240\n")
+    bridge = dqnbot_process("bridge", "--config", str(config), "--listen", endpoint, "--low-latency")
+    output, _ = bridge.communicate(timeout=60)
+    assert bridge.returncode != 0 and "230,452 bytes" in output and "Traceback" not in output, output
+
+
 def _hardware(video, factory, distances=(300,) * 8):
     config = RobotConfig(camera=CameraConfig(source=video))
     _, bus, _ = _vl53l0x(factory, list(distances))
