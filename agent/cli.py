@@ -368,7 +368,8 @@ def cmd_plot(args: argparse.Namespace) -> None:
         plots.plot_scores(runs, out, max_score=args.max_score)
         for row in plots.summary(runs, args.max_score):
             print(f"{row['method']}: {row['seeds']} seeds, {row['evaluations']} evaluations | final {row['final']:.0f} | best {row['best']:.0f} | "
-                  f"last 5 {row['last5']:.0f} | collapses {row['collapses']} | first at 90 % of max: {row['first_90']}")  # fmt: skip
+                  f"last 5 {row['last5']:.0f} | collapses {row['collapses']} | first at 90 % of max: {row['first_90']} | "
+                  f"last 5: {row['last5_progress_m']:.1f} m along the road, {100 * row['last5_backward']:.0f} % backward")  # fmt: skip
     print(f"wrote {out}")
 
 

@@ -60,6 +60,7 @@ def summary(runs: dict[str, list[list[dict]]], max_score: float) -> list[dict]:
     table = []
     for method, per_seed in sorted(runs.items()):
         scores = [[float(r["paper_score"]) for r in rows] for rows in per_seed]
+        last5 = [rows[-5:] for rows in per_seed]
         first_90 = [next((i + 1 for i, s in enumerate(run) if s >= 0.9 * max_score), None) for run in scores]
         reached = [f for f in first_90 if f is not None]
         table.append({
@@ -67,6 +68,9 @@ def summary(runs: dict[str, list[list[dict]]], max_score: float) -> list[dict]:
             "final": float(np.mean([s[-1] for s in scores])), "best": float(np.mean([max(s) for s in scores])),
             "last5": float(np.mean([np.mean(s[-5:]) for s in scores])), "collapses": sum(collapses(s) for s in scores),
             "first_90": f"{np.mean(reached):.1f} ({len(reached)}/{len(scores)} seeds)" if reached else "never",
+            # A high paper score can be earned by rocking in place: say how far the robot drove.
+            "last5_progress_m": float(np.mean([np.mean([float(r["progress_m"]) for r in rows]) for rows in last5])),
+            "last5_backward": float(np.mean([np.mean([float(r["backward_fraction"]) for r in rows]) for rows in last5])),
         })  # fmt: skip
     return table
 

@@ -45,6 +45,8 @@ def test_smoke_reproduction_plots_and_resume(tmp_path):
 
     table = summary(load_runs(out), max_score=600.0)
     assert [row["method"] for row in table] == ["best-target", "original"] and all(row["seeds"] == 5 for row in table)
+    assert all(row["last5_progress_m"] > 0 and 0 <= row["last5_backward"] <= 1 for row in table)
+    assert "m along the road" in output
 
 
 def test_a_partial_run_is_resumed(tmp_path):
