@@ -426,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset, in parallel")
-    p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length; short: an afternoon on 2 cores; smoke: seconds")
+    p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length (about 13 h on 2 cores); short: 60,000 steps a run (about 75 min on 2 cores); smoke: seconds")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
     p.add_argument("--device", default="cpu", help="torch device for every run (default cpu)")

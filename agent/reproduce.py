@@ -20,8 +20,8 @@ from robot_bridge.errors import UserError
 METHODS = ("original", "best-target")
 SEEDS = (0, 1, 2, 3, 4)
 
-# Overrides of the paper preset per budget. "full" is the paper's setting; "short" fits an
-# afternoon on a 2-core CPU with --jobs 2; "smoke" checks the whole path in seconds. The long
+# Overrides of the paper preset per budget. "full" is the paper's setting; "short" takes about
+# 75 minutes on a 2-core CPU with --jobs 2; "smoke" checks the whole path in seconds. The long
 # budgets checkpoint the replay buffer too, so a resumed run is the run it would have been.
 BUDGETS: dict[str, dict] = {
     "full": {"total_steps": 510_000, "checkpoint_replay": True},
