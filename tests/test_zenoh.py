@@ -18,6 +18,24 @@ def _connect_env(endpoint, timeout_s=2.0, low_latency=False):
     return ZenohRoadEnv(SessionOptions(connect=(endpoint,), low_latency=low_latency), timeout_s=timeout_s)
 
 
+@pytest.mark.parametrize("node_low_latency", [True, False], ids=["node-only", "client-only"])
+def test_a_low_latency_peer_talks_to_a_default_one(endpoint, node_low_latency):
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0", *(["--low-latency"] if node_low_latency else []))
+    try:
+        env = _connect_env(endpoint, low_latency=not node_low_latency)
+        local = RoadEnv()
+        remote_obs, _ = _reset_when_up(env, seed=3)
+        local_obs, _ = local.reset(seed=3)
+        for step in range(50):
+            assert np.array_equal(remote_obs["camera"], local_obs["camera"]), step
+            remote_obs, *_ = env.step(step % 4)
+            local_obs, *_ = local.step(step % 4)
+        env.close()
+    finally:
+        node.terminate()
+        node.wait(10)
+
+
 def test_low_latency_refuses_camera_images_it_cannot_carry(tmp_path, endpoint):
     config = tmp_path / "big-camera.toml"
     config.write_text("[sim]\n[[sim.cameras]]\nwidth = 320\nheight = 240\n")
