@@ -63,7 +63,8 @@ def find(target: str | Path, prefer: str = "best.pt") -> Path:
 
 
 def load_policy(target: str | Path, device: str = "cpu", epsilon: float | None = None):
-    """(policy, evaluation env, label) for ``dqnbot eval``: the checkpoint's online network."""
+    """(policy, evaluation env, label, the run's evaluation seed) for ``dqnbot eval``: the
+    checkpoint's online network."""
     from agent.config import TrainConfig
     from agent.policy import TorchPolicy
     from robot_bridge.tomlconfig import from_dict
@@ -73,4 +74,4 @@ def load_policy(target: str | Path, device: str = "cpu", epsilon: float | None =
     payload = load(path)
     config = from_dict(TrainConfig, payload["config"])
     policy = TorchPolicy.from_state(config, payload["network"], device, config.evaluation.epsilon if epsilon is None else epsilon)
-    return policy, RoadEnv(config.sim), f"{path} (step {payload['step']})"
+    return policy, RoadEnv(config.sim), f"{path} (step {payload['step']})", config.evaluation.seed

@@ -63,10 +63,11 @@ def cmd_eval(args: argparse.Namespace) -> None:
     from agent.evaluation import evaluate
     from sim import RoadEnv
 
+    run_seed = 0  # a run's own evaluation seed, for a checkpoint
     if args.target is None:
         from sim.scripted import CentreKeeper, RandomPolicy
 
-        policy = CentreKeeper() if args.policy == "scripted" else RandomPolicy(args.seed)
+        policy = CentreKeeper() if args.policy == "scripted" else RandomPolicy(0 if args.seed is None else args.seed)
         env = RoadEnv(_sim_config(args))
         label = f"{args.policy} policy"
     elif args.target.endswith(".onnx"):
@@ -78,9 +79,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
     else:
         from agent.checkpoint import load_policy
 
-        policy, env, label = load_policy(args.target, device=args.device, epsilon=args.epsilon)
+        policy, env, label, run_seed = load_policy(args.target, device=args.device, epsilon=args.epsilon)
+    seed = run_seed if args.seed is None else args.seed
     with tqdm(total=args.steps, desc=f"evaluating {label}", unit="step", leave=False, disable=not sys.stderr.isatty()) as bar:
-        metrics = evaluate(env, policy, args.steps, seed=args.seed, progress=lambda _: bar.update())
+        metrics = evaluate(env, policy, args.steps, seed=seed, progress=lambda _: bar.update())
     print(json.dumps(metrics.as_dict()) if args.json else f"{label}: {metrics.summary()}")
 
 
@@ -346,8 +348,8 @@ def cmd_plot(args: argparse.Namespace) -> None:
     if args.trajectory:
         from agent.checkpoint import load_policy
 
-        policy, env, label = load_policy(args.runs, epsilon=0.0)
-        observation, _ = env.reset(seed=args.seed)
+        policy, env, label, run_seed = load_policy(args.runs, epsilon=0.0)
+        observation, _ = env.reset(seed=run_seed if args.seed is None else args.seed)
         policy.reset()
         path = [env.sim.poses()[0].copy()]
         score = 0.0
@@ -397,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_options(p)
     p.add_argument("--policy", choices=("scripted", "random"), default="scripted", help="built-in policy when no target is given")
     p.add_argument("--steps", type=int, default=5000, help="evaluation length in steps (default 5000, the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: a run's own, as in its evals.csv; 0 otherwise)")
     p.add_argument("--epsilon", type=float, default=None, help="exploration during evaluation (default: the run's setting)")
     p.add_argument("--device", default="cpu", help="torch device for a checkpoint (default cpu)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
@@ -438,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="FILE.png")
     p.add_argument("--trajectory", action="store_true", help="draw the best network's path during one evaluation")
     p.add_argument("--steps", type=int, default=5000, help="--trajectory: steps to drive (default 5000)")
-    p.add_argument("--seed", type=int, default=0, help="--trajectory: evaluation seed")
+    p.add_argument("--seed", type=int, default=None, help="--trajectory: evaluation seed (default: the run's own)")
     p.add_argument("--max-score", type=float, default=50000.0, help="the best possible paper score of one evaluation (default 10 x 5000)")
     p.set_defaults(func=cmd_plot)
 

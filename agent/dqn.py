@@ -48,6 +48,15 @@ def cpu_has_amx() -> bool:
         return False
 
 
+def learner_precision(device: torch.device) -> tuple[bool, torch.memory_format]:
+    """(bf16, memory format) of the learner's arithmetic on ``device``: NHWC convolutions in bf16
+    on AMX CPUs, NHWC fp32 on other CPUs, NCHW fp32 (TF32 matmuls) on CUDA. A checkpoint
+    evaluated the same way scores exactly what its training logged."""
+    if device.type == "cpu":
+        return cpu_has_amx(), torch.channels_last
+    return False, torch.contiguous_format
+
+
 class DQN:
     def __init__(self, config: DQNConfig, input_shape: tuple[int, int, int], device: torch.device, bf16: bool | None = None):
         self.config = config
@@ -55,9 +64,8 @@ class DQN:
         self.online = QNetwork(*input_shape).to(device)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
-        # CPU fast path: NHWC convolutions in bf16 on AMX; elsewhere fp32 (CUDA: TF32 matmuls).
-        self.bf16 = (device.type == "cpu" and cpu_has_amx()) if bf16 is None else bf16
-        self.memory_format = torch.channels_last if device.type == "cpu" else torch.contiguous_format
+        default_bf16, self.memory_format = learner_precision(device)
+        self.bf16 = default_bf16 if bf16 is None else bf16
         self.online.to(memory_format=self.memory_format)
         self.target.to(memory_format=self.memory_format)
         if self.bf16:  # the target only ever runs forward: keep it in bf16, not cast at every use

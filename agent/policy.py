@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from agent.config import TrainConfig
+from agent.dqn import learner_precision
 from agent.network import QNetwork
 from agent.preprocess import Preprocessor, RobotFrames
 
@@ -26,11 +27,14 @@ class TorchPolicy:
         frame_shape = Preprocessor(config.observation, config.sim.image_shape).frame_shape
         network = QNetwork(config.observation.frame_stack, *frame_shape)
         network.load_state_dict(state)
-        network.to(device).eval()
+        device = torch.device(device)
+        bf16, memory_format = learner_precision(device)  # as in training, so scores match evals.csv
+        network.to(device, memory_format=memory_format).eval()
 
         @torch.no_grad()
         def q_values(frames: np.ndarray) -> torch.Tensor:
-            return network(torch.from_numpy(frames).to(device))
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                return network(torch.from_numpy(frames).to(device).contiguous(memory_format=memory_format))
 
         return cls(config, q_values, epsilon)
 

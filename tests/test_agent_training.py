@@ -1,6 +1,7 @@
 """Training end to end on tiny budgets: logs, checkpoints, exact resume, recovery from SIGKILL."""
 
 import csv
+import json
 import signal
 import subprocess
 import sys
@@ -108,6 +109,9 @@ def test_cli_train_then_eval(tmp_path):
     result = _dqnbot("eval", str(run), "--steps", "100", "--json")
     assert result.returncode == 0, result.stderr
     assert '"paper_score"' in result.stdout
+    # Evaluated as training evaluated it (same seed, same arithmetic), best.pt scores what evals.csv logged.
+    result = _dqnbot("eval", str(run), "--steps", "50", "--json")
+    assert json.loads(result.stdout)["score"] == pytest.approx(max(float(r["score"]) for r in _rows(run)), abs=1e-6)
     bad = _dqnbot("train", "--preset", "paper", "--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "x"))
     assert bad.returncode == 2 and "no such config file" in bad.stderr and "Traceback" not in bad.stderr
     typo = tmp_path / "typo.toml"
