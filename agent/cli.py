@@ -150,7 +150,6 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_sim(args: argparse.Namespace) -> None:
-    from robot_bridge import protocol
     from robot_bridge.session import SessionOptions, open_session
     from sim.node import SimNode
 
@@ -158,7 +157,7 @@ def cmd_sim(args: argparse.Namespace) -> None:
         raise UserError(f"--speedup must be positive, got {args.speedup}")
     options = SessionOptions.from_args(args)
     config = _sim_config(args)
-    options.check_sample_size(protocol.CameraFrame.sample_bytes(config.image_shape), "the camera's images")
+    options.check_camera_images(config.image_shape)
     stop = _stop_on_signals()
     with open_session(options) as session:
         node = SimNode(session, options.keys, config, lockstep=not args.realtime, seed=args.seed,
@@ -304,7 +303,6 @@ def cmd_score(args: argparse.Namespace) -> None:
 
 
 def cmd_bridge(args: argparse.Namespace) -> None:
-    from robot_bridge import protocol
     from robot_bridge.bridge import Bridge, check, open_hardware
     from robot_bridge.config import RobotConfig
     from robot_bridge.session import SessionOptions, open_session
@@ -316,7 +314,7 @@ def cmd_bridge(args: argparse.Namespace) -> None:
             raise UserError("hardware check failed")
         return
     options = SessionOptions.from_args(args)
-    options.check_sample_size(protocol.CameraFrame.sample_bytes((config.camera.height, config.camera.width, 3)), "the camera's images")
+    options.check_camera_images((config.camera.height, config.camera.width, 3))
     stop = _stop_on_signals()
     hardware = open_hardware(config)
     try:

@@ -7,7 +7,8 @@ so nodes find each other only through the endpoints given) and ``--low-latency``
 ``--low-latency`` turns on zenoh's low-latency unicast transport: each sample is written to
 the socket by the thread that puts it, without the batching pipeline and QoS queues. A peer
 without it falls back to the normal transport. It does not fragment, so no sample may exceed
-``LOW_LATENCY_MAX_BYTES``; nodes that publish camera images check theirs at start.
+``LOW_LATENCY_MAX_BYTES``; nodes that publish camera images check theirs at start
+(``SessionOptions.check_camera_images``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robot_bridge.errors import UserError
-from robot_bridge.protocol import DEFAULT_NAMESPACE, Keys
+from robot_bridge.protocol import DEFAULT_NAMESPACE, CameraFrame, Keys
 
 # zenoh batches are at most 65,535 bytes; leave room for the message and batch headers.
 LOW_LATENCY_MAX_BYTES = 65_000
@@ -40,12 +41,15 @@ class SessionOptions:
         return cls(args.namespace, tuple(args.listen or ()), tuple(args.connect or ()), args.zenoh_config, args.multicast,
                    low_latency=args.low_latency)  # fmt: skip
 
-    def check_sample_size(self, nbytes: int, what: str) -> None:
-        """Refuse, before starting, samples the low-latency transport cannot carry."""
-        if self.low_latency and nbytes > LOW_LATENCY_MAX_BYTES:
+    def check_camera_images(self, image_shape: tuple[int, int, int]) -> None:
+        """Refuse, before starting, camera images the low-latency transport cannot carry."""
+        if not self.low_latency:
+            return
+        nbytes = CameraFrame.sample_bytes(image_shape)
+        if nbytes > LOW_LATENCY_MAX_BYTES:
             raise UserError(
                 f"--low-latency carries samples up to {LOW_LATENCY_MAX_BYTES:,} bytes (zenoh's low-latency transport does not "
-                f"fragment), but {what} are {nbytes:,} bytes: drop --low-latency or make them smaller"
+                f"fragment), but the camera's images are {nbytes:,} bytes: drop --low-latency or make them smaller"
             )
 
     @property
