@@ -13,6 +13,53 @@ from pathlib import Path
 from robot_bridge.errors import UserError
 
 
+# argparse types: a bad number is refused by argparse itself, with the flag's name and usage.
+def at_least(minimum: int):
+    """A whole number of at least ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _real(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive(text: str) -> float:
+    value = _real(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def non_negative(text: str) -> float:
+    value = _real(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be zero or positive, got {value}")
+    return value
+
+
+def probability(text: str) -> float:
+    value = _real(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
+    return value
+
+
 def _sim_config(args: argparse.Namespace):
     from robot_bridge.tomlconfig import load_toml, replace
     from sim.config import SimConfig
@@ -153,8 +200,6 @@ def cmd_sim(args: argparse.Namespace) -> None:
     from robot_bridge.session import SessionOptions, open_session
     from sim.node import SimNode
 
-    if args.speedup <= 0:
-        raise UserError(f"--speedup must be positive, got {args.speedup}")
     options = SessionOptions.from_args(args)
     config = _sim_config(args)
     options.check_camera_images(config.image_shape)
@@ -205,8 +250,6 @@ def cmd_replay(args: argparse.Namespace) -> None:
     from robot_bridge.recording import replay
     from robot_bridge.session import SessionOptions, open_session
 
-    if args.speed <= 0:
-        raise UserError(f"--speed must be positive, got {args.speed}")
     options = SessionOptions.from_args(args)
     stop = _stop_on_signals()
     remap = (args.from_namespace, options.namespace) if args.from_namespace else None
@@ -387,8 +430,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
     sim_options(p)
-    p.add_argument("--seed", type=int, default=0, help="restart position seed (default 0)")
-    p.add_argument("--steps", type=int, default=15, help="drive the scripted policy this many steps first (default 15)")
+    p.add_argument("--seed", type=at_least(0), default=0, help="restart position seed (default 0)")
+    p.add_argument("--steps", type=at_least(0), default=15, help="drive the scripted policy this many steps first (default 15)")
     p.add_argument("--out", "-o", default="sim-view.png", help="PNG to write (default sim-view.png)")
     p.set_defaults(func=cmd_sim_view)
 
@@ -396,9 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("target", nargs="?", help="a run folder, a checkpoint or an exported .onnx model; without it, --policy")
     sim_options(p)
     p.add_argument("--policy", choices=("scripted", "random"), default="scripted", help="built-in policy when no target is given")
-    p.add_argument("--steps", type=int, default=5000, help="evaluation length in steps (default 5000, the paper's)")
-    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: a run's own, as in its evals.csv; 0 otherwise)")
-    p.add_argument("--epsilon", type=float, default=None, help="exploration during evaluation (default: the run's setting)")
+    p.add_argument("--steps", type=at_least(1), default=5000, help="evaluation length in steps (default 5000, the paper's)")
+    p.add_argument("--seed", type=at_least(0), default=None, help="evaluation seed (default: a run's own, as in its evals.csv; 0 otherwise)")
+    p.add_argument("--epsilon", type=probability, default=None, help="exploration during evaluation (default: the run's setting)")
     p.add_argument("--device", default="cpu", help="torch device for a checkpoint (default cpu)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     p.set_defaults(func=cmd_eval)
@@ -411,10 +454,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--preset", choices=("paper", "fast"), default="paper", help="paper: the paper's settings; fast: batched envs, tuned to learn in minutes")
     p.add_argument("--method", choices=("original", "best-target"), help="DQN as published, or with the paper's best-target rule (default)")
-    p.add_argument("--seed", type=int, help="seed for everything (default 0)")
-    p.add_argument("--steps", type=int, help="env steps to train, over all envs (default: the preset's)")
-    p.add_argument("--minutes", type=float, help="stop after this much wall time (default: no limit)")
-    p.add_argument("--envs", type=int, help="robots simulated in parallel (default: the preset's)")
+    p.add_argument("--seed", type=at_least(0), help="seed for everything (default 0)")
+    p.add_argument("--steps", type=at_least(1), help="env steps to train, over all envs (default: the preset's)")
+    p.add_argument("--minutes", type=positive, help="stop after this much wall time (default: no limit)")
+    p.add_argument("--envs", type=at_least(1), help="robots simulated in parallel (default: the preset's)")
     p.add_argument("--out", "-o", help="run folder (default runs/PRESET-METHOD-seedN)")
     p.add_argument("--config", metavar="FILE.toml", help="overrides on top of the preset (see docs/config.md)")
     p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
@@ -427,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset, in parallel")
     p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length (about 13 h on 2 cores); short: 60,000 steps a run (about 75 min on 2 cores); smoke: seconds")
-    p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
+    p.add_argument("--jobs", type=at_least(1), default=2, help="runs at a time (default 2)")
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
     p.add_argument("--device", default="cpu", help="torch device for every run (default cpu)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -437,15 +480,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", help="a folder of runs (Figure 6), or one run or checkpoint (--trajectory)")
     p.add_argument("-o", "--output", required=True, metavar="FILE.png")
     p.add_argument("--trajectory", action="store_true", help="draw the best network's path during one evaluation")
-    p.add_argument("--steps", type=int, default=5000, help="--trajectory: steps to drive (default 5000)")
-    p.add_argument("--seed", type=int, default=None, help="--trajectory: evaluation seed (default: the run's own)")
-    p.add_argument("--max-score", type=float, default=50000.0, help="the best possible paper score of one evaluation (default 10 x 5000)")
+    p.add_argument("--steps", type=at_least(1), default=5000, help="--trajectory: steps to drive (default 5000)")
+    p.add_argument("--seed", type=at_least(0), default=None, help="--trajectory: evaluation seed (default: the run's own)")
+    p.add_argument("--max-score", type=positive, default=50000.0, help="the best possible paper score of one evaluation (default 10 x 5000)")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("export", help="export a trained network to ONNX with its metadata, and verify it")
     p.add_argument("target", help="a run folder (its best.pt) or a checkpoint file")
     p.add_argument("-o", "--output", required=True, metavar="FILE.onnx", help="model file to write, e.g. models/fast.onnx")
-    p.add_argument("--samples", type=int, default=1000, help="simulator observations to verify onnxruntime against torch (default 1000)")
+    p.add_argument("--samples", type=at_least(1), default=1000, help="simulator observations to verify onnxruntime against torch (default 1000)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser(
@@ -458,10 +501,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim_options(p)
     add_session_arguments(p)
     p.add_argument("--realtime", action="store_true", help="free-running at 1/T instead of lockstep")
-    p.add_argument("--speedup", type=float, default=1.0, help="real-time mode: run this many times faster than real time")
-    p.add_argument("--seed", type=int, default=None, help="seed of the first episode (later ones continue its generator)")
-    p.add_argument("--max-steps", type=int, default=None, help="exit after this many steps")
-    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines (0: none)")
+    p.add_argument("--speedup", type=positive, default=1.0, help="real-time mode: run this many times faster than real time")
+    p.add_argument("--seed", type=at_least(0), default=None, help="seed of the first episode (later ones continue its generator)")
+    p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many steps")
+    p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser(
@@ -472,24 +515,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export'")
     add_session_arguments(p)
-    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads (default 1)")
-    p.add_argument("--max-steps", type=int, default=None, help="exit after this many decisions")
-    p.add_argument("--status-every", type=float, default=1.0, help="seconds between status lines (0: none)")
+    p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1; 2 decides about 0.1 ms sooner where a core is free)")
+    p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many decisions")
+    p.add_argument("--status-every", type=non_negative, default=1.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("score", help="score a robot over the wire: the paper's score from its scan, collision and odom")
     sim_options(p)
     add_session_arguments(p)
-    p.add_argument("--steps", type=int, default=5000, help="control steps to score (default 5000)")
-    p.add_argument("--timeout", type=float, default=5.0, help="give up after this many seconds without sensors")
+    p.add_argument("--steps", type=at_least(1), default=5000, help="control steps to score (default 5000)")
+    p.add_argument("--timeout", type=positive, default=5.0, help="give up after this many seconds without sensors")
     p.add_argument("--path-png", metavar="FILE.png", help="also draw the robot's path on the map")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     p.set_defaults(func=cmd_score)
 
     p = sub.add_parser("bench-runtime", help="time one decision (preprocess + inference) of a model on this machine")
     p.add_argument("--model", required=True, metavar="FILE.onnx")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--repeats", type=int, default=2000)
+    p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1)")
+    p.add_argument("--repeats", type=at_least(1), default=2000, help="decisions to time (default 2000)")
     p.set_defaults(func=cmd_bench_runtime)
 
     p = sub.add_parser(
@@ -501,20 +544,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="robot.toml", help="pins, buses, geometry and limits (default: docs/hardware.md's wiring)")
     p.add_argument("--check", action="store_true", help="list the hardware found and a few live readings, then exit (motors stay still)")
     add_session_arguments(p)
-    p.add_argument("--max-steps", type=int, default=None, help="exit after this many periods")
-    p.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines (0: none)")
+    p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many periods")
+    p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_bridge)
 
     p = sub.add_parser("record", help="record a robot's namespace to MCAP (ROS 2 profile; Foxglove opens it)")
     add_session_arguments(p)
     p.add_argument("--out", "-o", required=True, metavar="FILE.mcap", help="file to write")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.add_argument("--duration", type=positive, default=None, help="stop after this many seconds (default: Ctrl-C)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("replay", help="publish an MCAP recording again with its original timing")
     p.add_argument("file", metavar="FILE.mcap")
     add_session_arguments(p)
-    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--speed", type=positive, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--from-namespace", help="namespace in the recording to move to --namespace")
     p.set_defaults(func=cmd_replay)
 
@@ -529,6 +572,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as error:
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a file that cannot be read or written, a full disk: in the system's words
+        print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"dqnbot {args.command}: interrupted", file=sys.stderr)
         return 130

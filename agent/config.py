@@ -93,6 +93,7 @@ class EvaluationConfig:
         check(self.interval >= 1, f"{path}.interval", f"must be at least 1, got {self.interval}")
         check(self.steps >= 1, f"{path}.steps", f"must be at least 1, got {self.steps}")
         check(0.0 <= self.epsilon <= 1.0, f"{path}.epsilon", f"must be in [0, 1], got {self.epsilon}")
+        check(self.seed >= 0, f"{path}.seed", f"must be zero or positive, got {self.seed}")
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,7 @@ class TrainConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
     def validate(self, path: str) -> None:
+        check(self.seed >= 0, f"{path}.seed", f"must be zero or positive, got {self.seed}")
         check(self.total_steps >= 1, f"{path}.total_steps", f"must be at least 1, got {self.total_steps}")
         check(1 <= self.num_envs <= 256, f"{path}.num_envs", f"must be in [1, 256], got {self.num_envs}")
         check(self.max_minutes >= 0, f"{path}.max_minutes", f"must be zero or positive, got {self.max_minutes}")

@@ -2,7 +2,8 @@
 stable-baselines3's DQN with the same network on the same env, in the same run.
 
 All runs learn from the first few dozen steps, so the figures are the steady state of
-acting + learning (no evaluations inside the timed part). Prints one JSON line.
+acting + learning (no evaluations inside the timed part); the paper preset and
+stable-baselines3 run the same number of env steps. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -102,9 +103,9 @@ def stable_baselines3(steps: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--paper-steps", type=int, default=1500)
+    parser.add_argument("--paper-steps", type=int, default=1500, help="env steps of the paper preset, and of stable-baselines3")
     parser.add_argument("--fast-steps", type=int, default=6000)
-    parser.add_argument("--sb3-steps", type=int, default=600, help="0 to skip stable-baselines3")
+    parser.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     import torch
@@ -115,8 +116,8 @@ def main() -> None:
     result["update_ms_bf16_channels_last"] = round(update_latency_ms(bf16=True), 2)
     result["paper"] = ours("paper", args.paper_steps, args.device)
     result["fast"] = ours("fast", args.fast_steps, args.device)
-    if args.sb3_steps:
-        result["sb3_paper_settings"] = stable_baselines3(args.sb3_steps)
+    if not args.no_sb3:
+        result["sb3_paper_settings"] = stable_baselines3(args.paper_steps)
         result["paper_vs_sb3"] = round(result["paper"]["env_steps_per_s"] / result["sb3_paper_settings"]["env_steps_per_s"], 2)
     print(json.dumps(result))
 

@@ -3,10 +3,12 @@ inference alone, onnxruntime against torch eager on the same network and weights
 
 A fake robot in its own process publishes camera and scan at ``--rate`` Hz; ``agent.runtime.Runtime``
 runs in this process and times each decision from the moment zenoh's receive thread handed the
-camera sample over to the moment its command was published, on zenoh's default transport and
-then on its low-latency one (``low_latency``). ``decision_in_loop_ms_p50`` is the part spent
-preprocessing, inferring and publishing; compare it with ``onnxruntime_ms_p50``, measured back
-to back: between frames the CPU goes idle and its caches go cold.
+camera sample over to the moment its command was published: on zenoh's default transport, on
+its low-latency one (``low_latency``), and on the default one with two onnxruntime threads
+(``onnxruntime_threads_2``, as ``dqnbot run --threads 2``). ``decision_in_loop_ms_p50`` is the
+part spent preprocessing, inferring and publishing; compare it with ``onnxruntime_ms_p50``,
+measured back to back: between frames the CPU goes idle, and the same work then runs two to
+three times slower.
 Prints one JSON line.
 """
 
@@ -91,7 +93,7 @@ with open_session(SessionOptions(listen=(endpoint,), low_latency=low_latency)) a
 """
 
 
-def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool) -> dict:
+def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, threads: int = 1) -> dict:
     """A fake robot in its own process publishes camera and scan; the runtime runs here."""
     import subprocess
 
@@ -105,7 +107,7 @@ def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool) ->
     robot = subprocess.Popen([sys.executable, "-c", ROBOT, endpoint, str(frames), str(rate_hz), str(int(low_latency))])
     time.sleep(0.5)
     with open_session(SessionOptions(connect=(endpoint,), low_latency=low_latency)) as brain:
-        runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model), status_every_s=0, out=open("/dev/null", "w"))
+        runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model, threads), status_every_s=0, out=open("/dev/null", "w"))
         thread = threading.Thread(target=runtime.run, kwargs={"should_stop": lambda: robot.poll() is not None})
         thread.start()
         robot.wait()
@@ -129,6 +131,7 @@ def main() -> None:
     result = {"bench": "runtime_latency", **describe(), "model": MODEL.name, "frames": args.frames, "rate_hz": args.rate}
     result.update(loop_latency(MODEL, args.frames, args.rate, low_latency=False))
     result["low_latency"] = loop_latency(MODEL, args.frames, args.rate, low_latency=True)
+    result["onnxruntime_threads_2"] = loop_latency(MODEL, args.frames, args.rate, low_latency=False, threads=2)
     result.update(inference_times(MODEL, args.repeats))
     print(json.dumps(result))
 

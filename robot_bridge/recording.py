@@ -8,6 +8,7 @@ them again on the same keys with the original spacing in time.
 
 from __future__ import annotations
 
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,8 +118,8 @@ def replay(session, path: str | Path, speed: float = 1.0, namespace: tuple[str, 
                     time.sleep(delay)
                 publishers[key].put(message.data, attachment=protocol.pack_meta(message.sequence, message.publish_time))
                 sent += 1
-    except McapError as error:
-        raise UserError(f"{path}: not a readable MCAP file ({error})") from None
+    except (McapError, struct.error, EOFError, OSError) as error:  # a truncated file fails inside mcap's reads
+        raise UserError(f"{path}: not a readable MCAP file ({error or type(error).__name__})") from None
     finally:
         for publisher in publishers.values():
             publisher.undeclare()

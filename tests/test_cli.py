@@ -1,0 +1,54 @@
+"""A user's mistake on the command line is one error line and a non-zero exit, never a traceback."""
+
+from __future__ import annotations
+
+import pytest
+
+from agent.cli import main
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["eval", "--policy", "scripted", "--steps", "0"], "argument --steps: must be at least 1, got 0"),
+        (["eval", "--policy", "scripted", "--epsilon", "2"], "argument --epsilon: must be in [0, 1], got 2.0"),
+        (["train", "--seed", "-1"], "argument --seed: must be at least 0, got -1"),
+        (["train", "--steps", "1x"], "argument --steps: expected a whole number, got '1x'"),
+        (["score", "--steps", "-2"], "argument --steps: must be at least 1, got -2"),
+        (["sim", "--speedup", "0"], "argument --speedup: must be positive, got 0.0"),
+        (["replay", "x.mcap", "--speed", "nan"], "argument --speed: expected a finite number, got 'nan'"),
+        (["record", "-o", "x.mcap", "--duration", "-1"], "argument --duration: must be positive, got -1.0"),
+        (["run", "--model", "x.onnx", "--threads", "0"], "argument --threads: must be at least 1, got 0"),
+        (["bench-runtime", "--model", "x.onnx", "--repeats", "0"], "argument --repeats: must be at least 1, got 0"),
+        (["sim", "--status-every", "-1"], "argument --status-every: must be zero or positive, got -1.0"),
+    ],
+)
+def test_bad_numbers_are_refused_by_name(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_config_seed_below_zero_is_refused(tmp_path, capsys):
+    config = tmp_path / "train.toml"
+    config.write_text("seed = -3\n")
+    assert main(["train", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
+    assert "seed: must be zero or positive, got -3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", [b"x", b"\x89MCAP0\r\n", b"# dqnbot\n" * 20], ids=["one byte", "magic only", "text"])
+def test_replaying_a_file_that_is_not_mcap_is_one_error_line(tmp_path, content, capsys):
+    recording = tmp_path / "bad.mcap"
+    recording.write_bytes(content)
+    assert main(["replay", str(recording)]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable MCAP file" in err and "Traceback" not in err
+
+
+def test_an_output_that_cannot_be_written_is_one_error_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["record", "-o", str(blocker / "run.mcap"), "--duration", "0.1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("dqnbot record: error:") and "Traceback" not in err
