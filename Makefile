@@ -25,6 +25,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/zenoh_loop.py
 	$(BIN)/python bench/runtime_latency.py
 	$(BIN)/python bench/learning_curve.py
+	$(BIN)/python bench/cpu_wakeup.py
 
 clean:
 	rm -rf $(VENV) runs/demo
