@@ -247,9 +247,12 @@ def cmd_record(args: argparse.Namespace) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> None:
-    from robot_bridge.recording import replay
+    from robot_bridge.recording import read_messages, replay
     from robot_bridge.session import SessionOptions, open_session
 
+    _, closed = read_messages(args.file)
+    if not closed:
+        print(f"dqnbot replay: {args.file} was not closed (its recorder was killed?): replaying it up to its last complete chunk", file=sys.stderr)
     options = SessionOptions.from_args(args)
     stop = _stop_on_signals()
     remap = (args.from_namespace, options.namespace) if args.from_namespace else None

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import dqnbot_process, wait_until
+from conftest import dqnbot_process, free_port, wait_until
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
 from sim import RoadEnv, SimConfig
@@ -230,6 +230,33 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
         subscriber.undeclare()
     cameras = [protocol.decode(payload, protocol.encoding_for(protocol.IMAGE), protocol.IMAGE).image for payload in received]
     assert all(np.array_equal(a, b) for a, b in zip(cameras, frames))
+
+
+def test_a_killed_recorder_loses_at_most_its_last_second(endpoint, tmp_path, capsys):
+    from agent.cli import main
+    from robot_bridge.recording import read_messages
+
+    recording = tmp_path / "killed.mcap"
+    with open_session(SessionOptions(listen=(endpoint,))) as robot:
+        publisher = robot.declare_publisher("dqnbot/collision", encoding=protocol.encoding_for(protocol.BOOL))
+        recorder = dqnbot_process("record", "--connect", endpoint, "-o", str(recording))
+        try:
+            assert wait_until(lambda: publisher.matching_status.matching, timeout=20)  # the recorder subscribed
+            sequencer = protocol.Sequencer()
+            for i in range(30):
+                publisher.put(protocol.encode(protocol.Flag(i % 2 == 0))[0], attachment=sequencer.next().attachment())
+                time.sleep(0.02)
+            time.sleep(2.5)  # over a second after the last sample: its chunk is on disk
+        finally:
+            recorder.kill()  # SIGKILL: no chance to close the file
+            recorder.wait(10)
+    messages, closed = read_messages(recording)
+    assert not closed
+    flags = [protocol.decode(m.data, protocol.encoding_for(protocol.BOOL), protocol.BOOL).value for _, _, m in messages]
+    assert flags == [i % 2 == 0 for i in range(30)]
+    assert main(["replay", str(recording), "--listen", f"tcp/127.0.0.1:{free_port()}", "--speed", "50"]) == 0
+    captured = capsys.readouterr()
+    assert "was not closed" in captured.err and "replayed 30 messages" in captured.out
 
 
 def test_training_through_a_sim_node_over_zenoh(endpoint, tmp_path):
