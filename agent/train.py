@@ -60,10 +60,12 @@ class RunLog:
         if resume_step is not None and self.csv_path.exists():
             with open(self.csv_path) as f:  # evaluations after the checkpoint are redone
                 rows = [row for row in csv.DictReader(f) if int(row["env_steps"]) <= resume_step]
-        with open(self.csv_path, "w", newline="") as f:
+        rewritten = run_dir / ".evals.csv.tmp"  # then renamed: a kill now cannot lose the rows read above
+        with open(rewritten, "w", newline="") as f:
             writer = csv.DictWriter(f, EVAL_COLUMNS)
             writer.writeheader()
             writer.writerows(rows)
+        os.replace(rewritten, self.csv_path)
         self.rows = rows
         (run_dir / "config.json").write_text(json.dumps(config_dict(config), indent=2))
         from torch.utils.tensorboard import SummaryWriter
