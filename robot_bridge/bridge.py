@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 
 from robot_bridge import protocol
@@ -45,10 +46,14 @@ def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None) -> Hardwa
 
     from robot_bridge.drivers import GpioDriveTrain, HardwareError, HcSr04Array, NoRanges, Vl53l0xArray, open_camera
 
-    try:
-        drive = GpioDriveTrain(config.motors, pin_factory)
-    except BadPinFactory:
-        raise HardwareError("no GPIO here: gpiozero found no pin factory (on a Raspberry Pi: sudo apt install python3-lgpio)") from None
+    with warnings.catch_warnings(record=True) as probing:  # gpiozero warns once per pin factory it tries
+        warnings.simplefilter("always")
+        try:
+            drive = GpioDriveTrain(config.motors, pin_factory)
+        except BadPinFactory:  # none worked: one line instead of a warning per factory
+            raise HardwareError("no GPIO here: gpiozero found no pin factory (on a Raspberry Pi: sudo apt install python3-lgpio)") from None
+    for warning in probing:  # a factory was found after others failed: say which failed, as gpiozero would
+        warnings.warn(warning.message, warning.category, stacklevel=2)
     try:
         drive.stop()
         if config.ranges.kind == "vl53l0x":

@@ -116,6 +116,18 @@ def test_vl53l0x_that_does_not_answer_is_a_clear_error():
         Vl53l0xArray(config, bus=bus, pin_factory=factory)
 
 
+def test_without_gpio_the_bridge_says_so_in_one_line_without_gpiozero_warnings():
+    import warnings
+
+    from robot_bridge.drivers import HardwareError
+
+    with warnings.catch_warnings(record=True) as emitted:
+        warnings.simplefilter("always")
+        with pytest.raises(HardwareError, match="no GPIO here"):
+            open_hardware(RobotConfig())  # this machine is no Raspberry Pi: every pin factory fails
+    assert [str(w.message) for w in emitted] == []
+
+
 def test_camera_reads_a_video_file_at_the_protocol_size(video):
     camera = OpenCvCamera(CameraConfig(source=video))
     frame = camera.read()
