@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from agent.cli import at_least, positive
 from agent.cli import main as dqnbot
 
 
@@ -32,11 +33,11 @@ def _step(argv: list[str]) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--minutes", type=float, default=4.0, help="training time (default 4)")
-    parser.add_argument("--steps", type=int, default=1000, help="control steps to drive and score over the wire (default 1000)")
-    parser.add_argument("--speedup", type=float, default=5.0, help="run the real-time simulator this much faster than real time")
-    parser.add_argument("--out", default="runs/demo")
+    parser = argparse.ArgumentParser(prog="python -m agent.demo", description=__doc__)
+    parser.add_argument("--minutes", type=positive, default=4.0, help="training time (default 4)")
+    parser.add_argument("--steps", type=at_least(1), default=1000, help="control steps to drive and score over the wire (default 1000)")
+    parser.add_argument("--speedup", type=positive, default=5.0, help="run the real-time simulator this much faster than real time")
+    parser.add_argument("--out", default="runs/demo", help="folder for the run, the model and the pictures (default runs/demo)")
     args = parser.parse_args()
     out = Path(args.out)
     run = out / "train"
