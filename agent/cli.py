@@ -105,9 +105,8 @@ def cmd_sim_view(args: argparse.Namespace) -> None:
 def cmd_eval(args: argparse.Namespace) -> None:
     import json
 
-    from tqdm import tqdm
-
     from agent.evaluation import evaluate
+    from agent.progress import progress_bar
     from sim import RoadEnv
 
     run_seed = 0  # a run's own evaluation seed, for a checkpoint
@@ -128,7 +127,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
 
         policy, env, label, run_seed = load_policy(args.target, device=args.device, epsilon=args.epsilon)
     seed = run_seed if args.seed is None else args.seed
-    with tqdm(total=args.steps, desc=f"evaluating {label}", unit="step", leave=False, disable=not sys.stderr.isatty()) as bar:
+    with progress_bar(total=args.steps, desc=f"evaluating {label}", unit="step", leave=False, disable=not sys.stderr.isatty()) as bar:
         metrics = evaluate(env, policy, args.steps, seed=seed, progress=lambda _: bar.update())
     print(json.dumps(metrics.as_dict()) if args.json else f"{label}: {metrics.summary()}")
 

@@ -65,7 +65,7 @@ def _toml(overrides: dict, prefix: str = "") -> str:
 
 
 def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str = "cpu", show_progress: bool = True) -> list[RunSpec]:
-    from tqdm import tqdm
+    from agent.progress import progress_bar
 
     if budget not in BUDGETS:
         raise UserError(f"--budget must be one of {', '.join(BUDGETS)}, got {budget!r}")
@@ -86,7 +86,7 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
     total = len(runs) * int(BUDGETS[budget]["total_steps"])
     running: list[tuple[RunSpec, subprocess.Popen]] = []
     failed: list[str] = []
-    bar = tqdm(total=total, unit="step", desc=f"reproduce ({budget}, {len(runs)} runs, {skipped} already done)", disable=not show_progress, dynamic_ncols=True)
+    bar = progress_bar(total=total, unit="step", desc=f"reproduce ({budget}, {len(runs)} runs, {skipped} already done)", disable=not show_progress)
     try:
         while pending or running:
             while pending and len(running) < jobs:

@@ -24,6 +24,7 @@ from agent.dqn import DQN, resolve_device
 from agent.evaluation import EvalMetrics, evaluate
 from agent.policy import TorchPolicy
 from agent.preprocess import FrameStack, Preprocessor
+from agent.progress import progress_bar
 from agent.replay import ReplayBuffer
 from robot_bridge.errors import UserError
 from robot_bridge.tomlconfig import from_dict, merge
@@ -137,8 +138,6 @@ def train(
 
     ``extend`` changes a resumed run's budget (``total_steps``, ``max_minutes``); ``stop_after_steps``
     ends this call early, as a kill would, leaving the latest checkpoint behind."""
-    from tqdm import tqdm
-
     run_dir = Path(run_dir)
     latest = run_dir / "checkpoint.pt"
     payload = None
@@ -224,7 +223,7 @@ def train(
         save_checkpoint()
         return metrics
 
-    bar = tqdm(total=config.total_steps, initial=step, unit="step", desc=f"{config.preset}/{dqn_cfg.method} seed {config.seed}", disable=not show_progress, dynamic_ncols=True)
+    bar = progress_bar(total=config.total_steps, initial=step, unit="step", desc=f"{config.preset}/{dqn_cfg.method} seed {config.seed}", disable=not show_progress)
     last_eval = log.rows[-1]["score"] if log.rows else "-"
     losses: list[torch.Tensor] = []
     session_start, wall_at_start, steps_at_start, updates_at_start = time.perf_counter(), wall_s, step, agent.updates

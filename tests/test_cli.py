@@ -52,3 +52,10 @@ def test_an_output_that_cannot_be_written_is_one_error_line(tmp_path, capsys):
     assert main(["record", "-o", str(blocker / "run.mcap"), "--duration", "0.1"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("dqnbot record: error:") and "Traceback" not in err
+
+
+def test_progress_bars_do_not_flood_a_log_file():
+    from agent.progress import progress_bar
+
+    with progress_bar(total=10) as bar:  # pytest captures stderr: it is not a terminal here
+        assert bar.mininterval == 30.0
