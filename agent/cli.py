@@ -7,6 +7,7 @@ torch or pymunk, so they work on a ``pip install dqnbot[pi]``.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -34,7 +35,7 @@ def _real(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if value != value or value in (float("inf"), float("-inf")):
+    if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
     return value
 
@@ -249,14 +250,14 @@ def cmd_replay(args: argparse.Namespace) -> None:
     from robot_bridge.recording import read_messages, replay
     from robot_bridge.session import SessionOptions, open_session
 
-    _, closed = read_messages(args.file)
+    messages, closed = read_messages(args.file)
     if not closed:
         print(f"dqnbot replay: {args.file} was not closed (its recorder was killed?): replaying it up to its last complete chunk", file=sys.stderr)
     options = SessionOptions.from_args(args)
     stop = _stop_on_signals()
     remap = (args.from_namespace, options.namespace) if args.from_namespace else None
     with open_session(options) as session:
-        sent = replay(session, args.file, speed=args.speed, namespace=remap, should_stop=stop.is_set)
+        sent = replay(session, messages, speed=args.speed, namespace=remap, should_stop=stop.is_set)
     print(f"replayed {sent} messages from {args.file}")
 
 

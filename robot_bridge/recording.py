@@ -141,14 +141,14 @@ def read_messages(path: str | Path) -> tuple[Iterator, bool]:
     return messages(), closed
 
 
-def replay(session, path: str | Path, speed: float = 1.0, namespace: tuple[str, str] | None = None, should_stop=lambda: False) -> int:
-    """Publish an MCAP file's messages again, spaced as recorded; returns how many were sent.
+def replay(session, messages, speed: float = 1.0, namespace: tuple[str, str] | None = None, should_stop=lambda: False) -> int:
+    """Publish a recording's messages (from :func:`read_messages`) again, spaced as recorded;
+    returns how many were sent.
 
     ``namespace = (old, new)`` moves keys from one robot namespace to another.
     """
     import zenoh
 
-    messages, _ = read_messages(path)
     publishers: dict[str, object] = {}
     sent = 0
     start_wall = start_log = None

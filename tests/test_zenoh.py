@@ -189,7 +189,7 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.reader import read_ros2_messages
 
-    from robot_bridge.recording import Recorder, replay
+    from robot_bridge.recording import Recorder, read_messages, replay
 
     node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
     try:
@@ -225,7 +225,9 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
         received = []
         subscriber = listener.declare_subscriber("dqnbot/camera/image_raw", lambda s: received.append(s.payload.to_bytes()))
         time.sleep(0.5)
-        assert replay(publisher_side, tmp_path / "run.mcap", speed=20.0) == 120
+        messages, closed = read_messages(tmp_path / "run.mcap")
+        assert closed
+        assert replay(publisher_side, messages, speed=20.0) == 120
         assert wait_until(lambda: len(received) == 20)
         subscriber.undeclare()
     cameras = [protocol.decode(payload, protocol.encoding_for(protocol.IMAGE), protocol.IMAGE).image for payload in received]
