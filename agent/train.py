@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from agent import checkpoint
+from agent.allocator import keep_freed_memory
 from agent.config import TrainConfig, config_dict
 from agent.dqn import DQN, resolve_device
 from agent.evaluation import EvalMetrics, evaluate
@@ -149,6 +150,7 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     torch.set_num_threads(int(os.environ.get("DQNBOT_TORCH_THREADS", cores)))
+    keep_freed_memory()
 
     dqn_cfg, n = config.dqn, config.num_envs
     rng = _seed_everything(config.seed)

@@ -2,14 +2,19 @@
 stable-baselines3's DQN with the same network on the same env, in the same run.
 
 All runs learn from the first few dozen steps, so the figures are the steady state of
-acting + learning (no evaluations inside the timed part); the paper preset and
-stable-baselines3 run the same number of env steps. Prints one JSON line.
+acting + learning (no evaluations inside the timed part). The paper preset and
+stable-baselines3 run the same number of env steps, each in a fresh interpreter, alternating
+for a few rounds, because a shared VM drifts by tens of per cent within minutes; the ratio is
+of the medians. stable-baselines3 runs once more with the allocator setting our trainer makes
+(agent.allocator), to show what that setting alone is worth. Prints one JSON line.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -21,6 +26,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 from machine import describe  # noqa: E402
 
 QUIET = {"evaluation": {"interval": 10**9}}
+RUNS = ("paper", "sb3", "sb3-keep-freed-memory")
+
+
+def summary(runs: list[dict]) -> dict:
+    """The median run's figures, and every run's env steps/s."""
+    steps_per_s = [run["env_steps_per_s"] for run in runs]
+    median = sorted(runs, key=lambda run: run["env_steps_per_s"])[len(runs) // 2]
+    return {**median, "runs": steps_per_s}
 
 
 def ours(preset_name: str, steps: int, device: str) -> dict:
@@ -56,6 +69,13 @@ def update_latency_ms(bf16: bool, repeats: int = 50) -> float:
     for _ in range(repeats):
         agent.update(batch)
     return 1000 * (time.perf_counter() - start) / repeats
+
+
+def in_fresh_interpreter(run: str, steps: int, device: str) -> dict:
+    """One run in its own interpreter, so that nothing an earlier run set up (threads, the
+    allocator, warm caches) carries over to it."""
+    command = [sys.executable, __file__, "--run", run, "--paper-steps", str(steps), "--device", device]
+    return json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout)
 
 
 def stable_baselines3(steps: int) -> dict:
@@ -103,22 +123,43 @@ def stable_baselines3(steps: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--paper-steps", type=int, default=1500, help="env steps of the paper preset, and of stable-baselines3")
+    parser.add_argument("--paper-steps", type=int, default=1000, help="env steps of each paper-preset and stable-baselines3 run")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating paper-preset / stable-baselines3 runs")
     parser.add_argument("--fast-steps", type=int, default=6000)
     parser.add_argument("--no-sb3", action="store_true", help="skip stable-baselines3")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--run", choices=RUNS, help=argparse.SUPPRESS)  # one run, in a child interpreter
     args = parser.parse_args()
     import torch
 
-    torch.set_num_threads(len(__import__("os").sched_getaffinity(0)))
+    from agent.allocator import keep_freed_memory
+
+    torch.set_num_threads(len(os.sched_getaffinity(0)))
+    if args.run == "paper":
+        print(json.dumps(ours("paper", args.paper_steps, args.device)))
+        return
+    if args.run is not None:
+        if args.run == "sb3-keep-freed-memory":
+            keep_freed_memory()
+        print(json.dumps(stable_baselines3(args.paper_steps)))
+        return
+
     result: dict = {"bench": "learner_throughput", **describe(), "torch": torch.__version__}
-    result["update_ms_fp32_nchw"] = round(update_latency_ms(bf16=False), 2)
-    result["update_ms_bf16_channels_last"] = round(update_latency_ms(bf16=True), 2)
-    result["paper"] = ours("paper", args.paper_steps, args.device)
-    result["fast"] = ours("fast", args.fast_steps, args.device)
+    paper, sb3 = [], []
+    for _ in range(args.rounds):
+        paper.append(in_fresh_interpreter("paper", args.paper_steps, args.device))
+        if not args.no_sb3:
+            sb3.append(in_fresh_interpreter("sb3", args.paper_steps, args.device))
+    result["paper"] = summary(paper)
     if not args.no_sb3:
-        result["sb3_paper_settings"] = stable_baselines3(args.paper_steps)
+        result["sb3_paper_settings"] = summary(sb3)
         result["paper_vs_sb3"] = round(result["paper"]["env_steps_per_s"] / result["sb3_paper_settings"]["env_steps_per_s"], 2)
+        result["paper_vs_sb3_each_round"] = [round(a["env_steps_per_s"] / b["env_steps_per_s"], 2) for a, b in zip(paper, sb3)]
+        result["sb3_keep_freed_memory"] = in_fresh_interpreter("sb3-keep-freed-memory", args.paper_steps, args.device)
+    result["update_ms_fp32_nchw"] = round(update_latency_ms(bf16=False), 2)  # the plain baseline: default allocator
+    keep_freed_memory()  # as agent.train does
+    result["update_ms_bf16_channels_last"] = round(update_latency_ms(bf16=True), 2)
+    result["fast"] = ours("fast", args.fast_steps, args.device)
     print(json.dumps(result))
 
 
