@@ -10,6 +10,23 @@ import torch
 from torch import nn
 
 
+class MaxPool2x2(nn.MaxPool2d):
+    """``nn.MaxPool2d(2)``. Where no gradient will flow and the input is large (the target
+    network's batch at the first pooling), the same maxima come from four strided views,
+    without the argmax indices max_pool2d also writes (an int64 per input): about half the
+    time. Small inputs, training and export take max_pool2d itself."""
+
+    def __init__(self):
+        super().__init__(2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.requires_grad or x.numel() < 1 << 17 or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+            return super().forward(x)
+        h, w = x.shape[2] // 2 * 2, x.shape[3] // 2 * 2
+        rows = torch.maximum(x[:, :, 0:h:2, :w], x[:, :, 1:h:2, :w])
+        return torch.maximum(rows[..., 0::2], rows[..., 1::2])
+
+
 class QNetwork(nn.Module):
     def __init__(self, frame_stack: int, height: int, width: int, num_actions: int = 4, hidden: int = 256):
         super().__init__()
@@ -18,10 +35,10 @@ class QNetwork(nn.Module):
         # quarter of the values.
         self.features = nn.Sequential(
             nn.Conv2d(frame_stack, 32, kernel_size=8),
-            nn.MaxPool2d(2),
+            MaxPool2x2(),
             nn.ReLU(),
             nn.Conv2d(32, 32, kernel_size=8),
-            nn.MaxPool2d(2),
+            MaxPool2x2(),
             nn.ReLU(),
             nn.Flatten(),
         )

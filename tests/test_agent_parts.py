@@ -1,5 +1,9 @@
 """The learner's parts, each against hand-worked cases."""
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -7,7 +11,7 @@ import torch
 from agent.best_target import BestTargetRule, collapse_threshold
 from agent.config import BestTargetConfig, DQNConfig, ExplorationConfig, preset
 from agent.dqn import DQN, td_targets
-from agent.network import QNetwork
+from agent.network import MaxPool2x2, QNetwork
 from agent.preprocess import FrameStack, ObservationConfig, Preprocessor, to_gray
 from agent.replay import ReplayBuffer
 from robot_bridge.tomlconfig import ConfigError
@@ -145,6 +149,39 @@ def test_loss_falls_on_a_fixed_batch():
     assert last < 0.2 * first
 
 
+PAGE_FAULTS = """
+import json, resource
+import torch
+from agent.allocator import keep_freed_memory
+from agent.network import QNetwork
+torch.manual_seed(0)
+network = QNetwork(4, 30, 50)
+frames = torch.randint(0, 256, (32, 4, 30, 50), dtype=torch.uint8)
+def faults_per_pass():
+    for _ in range(5):
+        network(frames).square().mean().backward()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(20):
+        network(frames).square().mean().backward()
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20
+default = faults_per_pass()
+kept = keep_freed_memory()
+print(json.dumps({"default": default, "kept": kept, "after": faults_per_pass()}))
+"""
+
+
+def test_keeping_freed_memory_ends_the_page_faults_of_every_update():
+    """Forward and backward passes of the paper's network, batch 32, before and after the
+    setting, in a fresh interpreter (training has already made the setting in this one)."""
+    run = subprocess.run([sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    faults = json.loads(run.stdout)
+    if not faults["kept"]:
+        pytest.skip("no glibc mallopt here")
+    assert faults["default"] > 200  # glibc handed the activations back to the kernel after every pass
+    assert faults["after"] < 0.1 * faults["default"]
+
+
 def test_bf16_q_values_agree_with_fp32():
     """Tolerance: 0.05 + 3 % of |Q| on a trained-scale network (Q values around 100)."""
     torch.manual_seed(0)
@@ -157,6 +194,28 @@ def test_bf16_q_values_agree_with_fp32():
     a, b = fp32.q_values(frames), bf16.q_values(frames)
     assert b.dtype == torch.float32
     assert ((a - b).abs() <= 0.05 + 0.03 * a.abs()).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("memory_format", [torch.contiguous_format, torch.channels_last])
+def test_pooling_without_indices_gives_max_pool2d_exactly(dtype, memory_format):
+    """Ties (many, from quantised values) and NaN included, odd and even sizes, layout kept."""
+    for shape in ((32, 32, 23, 43), (16, 32, 22, 42)):
+        x = (torch.randint(-3, 4, shape, generator=torch.Generator().manual_seed(0)) / 2).to(dtype)
+        x[0, 0, 0, 0] = float("nan")
+        x = x.contiguous(memory_format=memory_format)
+        with torch.no_grad():
+            pooled, reference = MaxPool2x2()(x), torch.nn.functional.max_pool2d(x, 2)
+        assert torch.equal(pooled.nan_to_num(9.0), reference.nan_to_num(9.0)) and pooled.isnan().sum() == 1
+        assert pooled.is_contiguous(memory_format=memory_format)
+
+
+def test_target_q_values_equal_the_online_networks_on_the_same_weights():
+    network = QNetwork(4, 30, 50)
+    frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (32, 4, 30, 50), dtype=np.uint8))
+    with torch.no_grad():
+        without_gradient = network(frames)
+    assert torch.equal(network(frames).detach(), without_gradient)
 
 
 def test_network_input_follows_the_camera_and_rejects_tiny_images():
