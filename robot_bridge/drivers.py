@@ -121,6 +121,10 @@ class HcSr04Array:
 
     def close(self) -> None:
         for sensor in self.sensors:
+            # DistanceSensor.close() drops its trigger pin before it stops the thread that
+            # reads through it, which then dies with a traceback; stop that thread first.
+            if sensor._queue is not None:
+                sensor._queue.stop()
             sensor.close()
 
 

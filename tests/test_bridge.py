@@ -77,18 +77,39 @@ def test_pwm_duty_and_direction_on_each_pin_for_each_action(driver):
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # gpiozero's own reader thread, at close
-def test_hcsr04_through_mock_trigger_pins():
+def _hcsr04():
     factory = MockFactory()
     config = RangeSensorsConfig(kind="hcsr04", angles_deg=(0.0, 90.0), trigger_pins=(20, 21), echo_pins=(26, 27))
     for trigger, echo, seconds in ((20, 26, 0.3 / 343.26 * 2), (21, 27, 0.06)):  # 30 cm, and nothing in range
         factory.pin(trigger, pin_class=MockTriggerPin, echo_pin=factory.pin(echo), echo_time=seconds)
-    sensors = HcSr04Array(config, pin_factory=factory)
+    return HcSr04Array(config, pin_factory=factory)
+
+
+def test_hcsr04_through_mock_trigger_pins():
+    sensors = _hcsr04()
     try:
-        readings = np.array([sensors.read() for _ in range(5)])
-        assert np.median(readings[:, 0]) == pytest.approx(0.30, abs=0.05)
+        readings = []
+        for _ in range(5):
+            readings.append(sensors.read())
+            time.sleep(0.1)  # a fresh echo each time (the sensors re-measure continuously)
+        readings = np.array(readings)
+        # The mock echo pulse is a thread's sleep, which a busy machine can overrun but never
+        # cut short: the shortest reading is the one the driver's arithmetic decides.
+        assert readings[:, 0].min() == pytest.approx(0.30, abs=0.05)
         assert np.isinf(readings[:, 1]).all()
     finally:
         sensors.close()
+
+
+def test_hcsr04_closes_without_a_traceback_from_gpiozeros_threads(monkeypatch):
+    thread_errors = []
+    monkeypatch.setattr(threading, "excepthook", thread_errors.append)
+    for _ in range(3):
+        sensors = _hcsr04()
+        sensors.read()
+        sensors.close()  # while gpiozero's threads are still measuring
+    time.sleep(0.2)
+    assert not thread_errors
 
 
 def _vl53l0x(factory, distances_mm):
