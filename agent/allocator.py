@@ -2,7 +2,7 @@
 
 glibc's malloc gives blocks of more than about 128 KB back to the kernel when they are freed
 (``munmap``, or trimming the top of the heap). A DQN update allocates and frees some 10 MB of
-activations and gradients, so every update faulted those pages in again: about 2,500 page
+activations and gradients, so every update faulted those pages in again: 1,400-2,700 page
 faults, 15-20 % of a paper-preset update on a 2-vCPU VM. Raising both thresholds lets malloc
 reuse the blocks; the process then holds on to its peak working set, which is what a
 training process wants.
