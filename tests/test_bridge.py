@@ -76,7 +76,6 @@ def test_pwm_duty_and_direction_on_each_pin_for_each_action(driver):
     drive.close()
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # gpiozero's own reader thread, at close
 def _hcsr04():
     factory = MockFactory()
     config = RangeSensorsConfig(kind="hcsr04", angles_deg=(0.0, 90.0), trigger_pins=(20, 21), echo_pins=(26, 27))
