@@ -20,7 +20,7 @@ class MaxPool2x2(nn.MaxPool2d):
         super().__init__(2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.requires_grad or x.numel() < 1 << 17 or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export() or x.requires_grad or x.numel() < 1 << 17:
             return super().forward(x)
         h, w = x.shape[2] // 2 * 2, x.shape[3] // 2 * 2
         rows = torch.maximum(x[:, :, 0:h:2, :w], x[:, :, 1:h:2, :w])
