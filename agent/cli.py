@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -38,6 +39,13 @@ def _real(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
     return value
+
+
+def device_name(text: str) -> str:
+    """auto, cpu, cuda or cuda:N: the devices the learner supports (checked without importing torch)."""
+    if text in ("auto", "cpu", "cuda") or re.fullmatch(r"cuda:\d+", text):
+        return text
+    raise argparse.ArgumentTypeError(f"expected auto, cpu, cuda or cuda:N, got {text!r}")
 
 
 def positive(text: str) -> float:
@@ -445,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=at_least(1), default=5000, help="evaluation length in steps (default 5000, the paper's)")
     p.add_argument("--seed", type=at_least(0), default=None, help="evaluation seed (default: a run's own, as in its evals.csv; 0 otherwise)")
     p.add_argument("--epsilon", type=probability, default=None, help="exploration during evaluation (default: the run's setting)")
-    p.add_argument("--device", default="cpu", help="torch device for a checkpoint (default cpu)")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda or cuda:N, for a checkpoint (default cpu)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     p.set_defaults(func=cmd_eval)
 
@@ -464,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", "-o", help="run folder (default runs/PRESET-METHOD-seedN)")
     p.add_argument("--config", metavar="FILE.toml", help="overrides on top of the preset (see docs/config.md)")
     p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
-    p.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
+    p.add_argument("--device", type=device_name, default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
     p.add_argument("--env", choices=("sim", "zenoh"), default="sim", help="train in-process (sim) or through a robot node over zenoh")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -475,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length (about 13 h on 2 cores); short: 60,000 steps a run (about 75 min on 2 cores); smoke: seconds")
     p.add_argument("--jobs", type=at_least(1), default=2, help="runs at a time (default 2)")
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
-    p.add_argument("--device", default="cpu", help="torch device for every run (default cpu)")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda or cuda:N, for every run (default cpu)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
 

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from agent.config import TrainConfig
-from agent.dqn import learner_precision
+from agent.dqn import learner_precision, resolve_device
 from agent.network import QNetwork
 from agent.preprocess import Preprocessor, RobotFrames
 
@@ -27,7 +27,7 @@ class TorchPolicy:
         frame_shape = Preprocessor(config.observation, config.sim.image_shape).frame_shape
         network = QNetwork(config.observation.frame_stack, *frame_shape)
         network.load_state_dict(state)
-        device = torch.device(device)
+        device = resolve_device(device)
         bf16, memory_format = learner_precision(device)  # as in training, so scores match evals.csv
         network.to(device, memory_format=memory_format).eval()
 

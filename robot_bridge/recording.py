@@ -112,12 +112,16 @@ def read_messages(path: str | Path) -> tuple[Iterator, bool]:
     """
     from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader, make_reader
+    from mcap.writer import MCAP0_MAGIC
 
     unreadable = (McapError, struct.error, EOFError, OSError)  # a truncated file fails inside mcap's reads
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: no such recording")
     with open(path, "rb") as f:
+        if f.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
+            raise UserError(f"{path}: not a readable MCAP file (it does not start with MCAP's magic bytes)")
+        f.seek(0)
         try:
             closed = make_reader(f).get_summary() is not None
         except unreadable:

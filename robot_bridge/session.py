@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +24,9 @@ from robot_bridge.protocol import DEFAULT_NAMESPACE, CameraFrame, Keys
 
 # zenoh batches are at most 65,535 bytes; leave room for the message and batch headers.
 LOW_LATENCY_MAX_BYTES = 65_000
+
+ENDPOINT = re.compile(r"[a-z][a-z0-9-]*/\S+")  # <protocol>/<address>[?<metadata>][#<config>]
+RUST_SOURCE_LOCATION = re.compile(r" at \S+\.rs:\d+\.?")  # zenoh's errors end with where in zenoh they arose
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,10 @@ def zenoh_config(options: SessionOptions):
     else:
         config = zenoh.Config()
         config.insert_json5("mode", json.dumps(options.mode))
+    for flag, endpoints in (("--listen", options.listen), ("--connect", options.connect)):
+        for endpoint in endpoints:
+            if not ENDPOINT.fullmatch(endpoint):
+                raise UserError(f"{flag} {endpoint}: an endpoint is PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
     if options.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
     if options.connect:
@@ -104,4 +112,4 @@ def open_session(options: SessionOptions):
         return zenoh.open(zenoh_config(options))
     except zenoh.ZError as error:
         where = ", ".join(options.listen + options.connect) or "the default endpoints"
-        raise UserError(f"cannot open a zenoh session on {where}: {error}") from None
+        raise UserError(f"cannot open a zenoh session on {where}: {RUST_SOURCE_LOCATION.sub('', str(error))}") from None

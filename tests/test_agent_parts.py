@@ -10,10 +10,11 @@ import torch
 
 from agent.best_target import BestTargetRule, collapse_threshold
 from agent.config import BestTargetConfig, DQNConfig, ExplorationConfig, preset
-from agent.dqn import DQN, td_targets
+from agent.dqn import DQN, resolve_device, td_targets
 from agent.network import MaxPool2x2, QNetwork
 from agent.preprocess import FrameStack, ObservationConfig, Preprocessor, to_gray
 from agent.replay import ReplayBuffer
+from robot_bridge.errors import UserError
 from robot_bridge.tomlconfig import ConfigError
 
 
@@ -236,3 +237,16 @@ def test_exploration_schedules_and_presets():
         preset("turbo")
     with pytest.raises(ConfigError, match="dqn.gamma"):
         preset("paper", {"dqn": {"gamma": 1.5}})
+
+
+@pytest.mark.parametrize("name, message", [("tpu", "unknown torch device 'tpu'"), ("mps", "the learner runs on cpu or cuda")])
+def test_a_device_the_learner_cannot_use_is_a_user_error(name, message):
+    with pytest.raises(UserError, match=message):
+        resolve_device(name)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
+def test_asking_for_cuda_without_a_gpu_is_a_user_error():
+    with pytest.raises(UserError, match="torch sees no CUDA GPU"):
+        resolve_device("cuda")
+    assert resolve_device("auto") == torch.device("cpu")

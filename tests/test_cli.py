@@ -21,9 +21,11 @@ from agent.cli import main
         (["run", "--model", "x.onnx", "--threads", "0"], "argument --threads: must be at least 1, got 0"),
         (["bench-runtime", "--model", "x.onnx", "--repeats", "0"], "argument --repeats: must be at least 1, got 0"),
         (["sim", "--status-every", "-1"], "argument --status-every: must be zero or positive, got -1.0"),
+        (["train", "--device", "tpu"], "argument --device: expected auto, cpu, cuda or cuda:N, got 'tpu'"),
+        (["eval", "--device", "cuda:x"], "argument --device: expected auto, cpu, cuda or cuda:N, got 'cuda:x'"),
     ],
 )
-def test_bad_numbers_are_refused_by_name(argv, message, capsys):
+def test_bad_values_are_refused_by_name(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(argv)
     assert exit_info.value.code == 2
@@ -44,6 +46,8 @@ def test_replaying_a_file_that_is_not_mcap_is_one_error_line(tmp_path, content, 
     assert main(["replay", str(recording)]) == 2
     err = capsys.readouterr().err
     assert "not a readable MCAP file" in err and "Traceback" not in err
+    if not content.startswith(b"\x89MCAP0"):
+        assert "was not closed" not in err  # not a recording at all, let alone an unfinished one
 
 
 def test_an_output_that_cannot_be_written_is_one_error_line(tmp_path, capsys):
@@ -59,3 +63,20 @@ def test_progress_bars_do_not_flood_a_log_file():
 
     with progress_bar(total=10) as bar:  # pytest captures stderr: it is not a terminal here
         assert bar.mininterval == 30.0
+
+
+def test_a_malformed_endpoint_is_one_error_line(tmp_path, capsys):
+    assert main(["record", "-o", str(tmp_path / "x.mcap"), "--listen", "localhost:7447", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "--listen localhost:7447: an endpoint is PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447" in err
+    assert "Traceback" not in err
+
+
+def test_an_endpoint_in_use_is_one_error_line_without_zenohs_source_paths(endpoint, tmp_path, capsys):
+    from robot_bridge.session import SessionOptions, open_session
+
+    with open_session(SessionOptions(listen=(endpoint,))):
+        assert main(["record", "-o", str(tmp_path / "x.mcap"), "--listen", endpoint, "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot open a zenoh session on {endpoint}" in err and "Address already in use" in err
+    assert ".rs:" not in err and "Traceback" not in err
