@@ -166,7 +166,7 @@ def _train_config(args: argparse.Namespace):
         overrides["num_envs"] = 1
     if args.track:
         overrides.setdefault("sim", {}).setdefault("track", {})["name"] = args.track
-    return preset(args.preset, overrides)
+    return preset(args.preset or "paper", overrides)
 
 
 def _zenoh_envs(args: argparse.Namespace, config):
@@ -185,10 +185,11 @@ def _zenoh_envs(args: argparse.Namespace, config):
 def cmd_train(args: argparse.Namespace) -> None:
     from agent.train import train
 
-    out = Path(args.out or f"runs/{args.preset}-{args.method or 'best-target'}-seed{args.seed or 0}")
+    out = Path(args.out or f"runs/{args.preset or 'paper'}-{args.method or 'best-target'}-seed{args.seed or 0}")
     extend = {key: value for key, value in (("total_steps", args.steps), ("max_minutes", args.minutes)) if value is not None}
     if args.resume:
-        ignored = [flag for flag, value in (("--config", args.config), ("--method", args.method), ("--seed", args.seed), ("--envs", args.envs), ("--track", args.track)) if value]
+        given = (("--preset", args.preset), ("--config", args.config), ("--method", args.method), ("--seed", args.seed), ("--envs", args.envs), ("--track", args.track))
+        ignored = [flag for flag, value in given if value is not None]
         if ignored:
             raise UserError(f"--resume continues the run as it was configured; drop {', '.join(ignored)} (only --steps and --minutes may change)")
     config = None if args.resume else _train_config(args)
@@ -283,7 +284,7 @@ def cmd_export(args: argparse.Namespace) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> None:
-    from agent.runtime import OnnxPolicy, Runtime
+    from agent.runtime import OnnxPolicy, Runtime, latency_text
     from robot_bridge.session import SessionOptions, open_session
 
     policy = OnnxPolicy(args.model, threads=args.threads)
@@ -296,7 +297,7 @@ def cmd_run(args: argparse.Namespace) -> None:
             stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set)
         finally:
             runtime.close()
-    print(f"dqnbot run: {stats.decisions} decisions, latency p50 {stats.percentile(50):.2f} ms, p99 {stats.percentile(99):.2f} ms, robot stopped")
+    print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}, robot stopped")
 
 
 def cmd_bench_runtime(args: argparse.Namespace) -> None:
@@ -463,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train a DQN in the simulator. Writes evals.csv, config.json, TensorBoard scalars, "
         "checkpoint.pt (each evaluation) and best.pt to the run folder.",
     )
-    p.add_argument("--preset", choices=("paper", "fast"), default="paper", help="paper: the paper's settings; fast: batched envs, tuned to learn in minutes")
+    p.add_argument("--preset", choices=("paper", "fast"), help="paper (default): the paper's settings; fast: batched envs, tuned to learn in minutes")
     p.add_argument("--method", choices=("original", "best-target"), help="DQN as published, or with the paper's best-target rule (default)")
     p.add_argument("--seed", type=at_least(0), help="seed for everything (default 0)")
     p.add_argument("--steps", type=at_least(1), help="env steps to train, over all envs (default: the preset's)")

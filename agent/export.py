@@ -117,7 +117,10 @@ def export(target: str | Path, out: str | Path, samples: int = 1000, seed: int =
         entry.key, entry.value = key, value
     onnx.checker.check_model(model, full_check=True)
     temporary = out.with_name(f".{out.name}.tmp")
-    onnx.save(model, temporary)
+    try:
+        onnx.save(model, temporary)
+    except OSError as error:
+        raise UserError(f"cannot write {out}: {error.strerror or error}") from None
 
     observations = sample_observations(config, network, samples, seed)
     session = onnxruntime.InferenceSession(str(temporary), providers=["CPUExecutionProvider"])

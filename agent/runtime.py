@@ -66,6 +66,14 @@ def check_sensors(spec: ModelSpec, camera: protocol.CameraFrame | None, scan: pr
         raise ModelError(f"the robot's scan has {len(scan.ranges_m)} beams, the model was trained with {spec.range_count}")
 
 
+def latency_text(latencies_ms) -> str:
+    """"latency p50 X ms, p99 Y ms", or "no latency yet" before the first decision."""
+    if len(latencies_ms) == 0:
+        return "no latency yet"
+    p50, p99 = np.percentile(latencies_ms, [50, 99])
+    return f"latency p50 {p50:.2f} ms, p99 {p99:.2f} ms"
+
+
 @dataclass
 class RuntimeStats:
     decisions: int = 0
@@ -73,9 +81,6 @@ class RuntimeStats:
     overruns: int = 0
     latencies_ms: list = field(default_factory=list)  # camera sample arrival to cmd_vel published
     decision_ms: list = field(default_factory=list)  # of which: preprocessing, inference and publishing
-
-    def percentile(self, q: float) -> float:
-        return float(np.percentile(self.latencies_ms, q)) if self.latencies_ms else float("nan")
 
 
 class Runtime:
@@ -154,10 +159,8 @@ class Runtime:
                 self.stopped_for_staleness = True
             self.stop_robot()
         if self.status.due():
-            window = self._window or [float("nan")]
             self.status.print(
-                f"{len(self._window) / self.status.every_s:.1f} decisions/s | latency p50 {np.percentile(window, 50):.2f} ms, "
-                f"p99 {np.percentile(window, 99):.2f} ms | dropped: {self.counters.rejected} malformed, "
+                f"{len(self._window) / self.status.every_s:.1f} decisions/s | {latency_text(self._window)} | dropped: {self.counters.rejected} malformed, "
                 f"{self.counters.out_of_order} out of order | overruns {self.stats.overruns}" + (" | STOPPED (stale)" if self.stopped_for_staleness else "")
             )
             self._window = []

@@ -80,3 +80,10 @@ def test_an_endpoint_in_use_is_one_error_line_without_zenohs_source_paths(endpoi
     err = capsys.readouterr().err
     assert f"cannot open a zenoh session on {endpoint}" in err and "Address already in use" in err
     assert ".rs:" not in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("flags, named", [(["--preset", "fast"], "--preset"), (["--seed", "0"], "--seed")])
+def test_resume_refuses_flags_that_would_change_the_run(tmp_path, flags, named, capsys):
+    assert main(["train", "--resume", "--out", str(tmp_path / "run"), *flags]) == 2
+    err = capsys.readouterr().err
+    assert f"drop {named} (only --steps and --minutes may change)" in err

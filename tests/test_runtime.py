@@ -241,3 +241,10 @@ def test_end_to_end_over_zenoh_scores_within_10_percent_of_in_process(endpoint):
     assert in_process.paper_score > 0.8 * 10 * steps  # the shipped policy drives well
     assert abs(wire.paper_score - in_process.paper_score) <= 0.1 * abs(in_process.paper_score)
     assert wire.progress_m > 0.5 * in_process.progress_m
+
+
+def test_the_status_says_no_latency_before_the_first_decision():
+    from agent.runtime import latency_text
+
+    assert latency_text([]) == "no latency yet"
+    assert latency_text([1.0, 2.0, 3.0]) == "latency p50 2.00 ms, p99 2.98 ms"
