@@ -196,13 +196,16 @@ def cmd_train(args: argparse.Namespace) -> None:
     envs = None
     if args.env == "zenoh":
         envs = _zenoh_envs(args, config)
-    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet, envs=envs, extend=extend)
+    stop = _stop_on_signals()
+    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet, envs=envs, extend=extend, should_stop=stop.is_set)
     best = f"{result.best_score:.0f}" if result.best_score is not None else "none yet"
     print(
         f"{out}: {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s "
         f"({result.env_steps_per_s:.0f} env steps/s, {result.updates_per_s:.1f} updates/s); "
         f"{len(result.evaluations)} evaluations, best score {best}"
     )
+    if stop.is_set():
+        print(f"dqnbot train: stopped; checkpoint saved at step {result.env_steps}: dqnbot train --resume --out {out} continues it", file=sys.stderr)
 
 
 def cmd_sim(args: argparse.Namespace) -> None:
@@ -225,12 +228,19 @@ def cmd_sim(args: argparse.Namespace) -> None:
 
 
 def _stop_on_signals():
+    """An event set by the first SIGINT or SIGTERM, for a clean stop; a second one acts at once."""
     import signal
     import threading
 
     stop = threading.Event()
+
+    def on_signal(*_) -> None:
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     return stop
 
 
@@ -387,7 +397,11 @@ def cmd_bridge(args: argparse.Namespace) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from agent.reproduce import reproduce
 
-    runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet)
+    stop = _stop_on_signals()
+    runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet, should_stop=stop.is_set)
+    if stop.is_set():
+        print("dqnbot reproduce: stopped; each run saved a checkpoint: the same command resumes them", file=sys.stderr)
+        return
     print(f"{args.out}: {len(runs)} runs done; draw them with: dqnbot plot {args.out} -o {args.out}/figure6.png")
 
 

@@ -64,7 +64,10 @@ def _toml(overrides: dict, prefix: str = "") -> str:
     return "\n".join(head + scalars + tables) + "\n"
 
 
-def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str = "cpu", show_progress: bool = True) -> list[RunSpec]:
+def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str = "cpu", show_progress: bool = True,
+              should_stop=lambda: False) -> list[RunSpec]:  # fmt: skip
+    """Run (or resume) every run of the comparison, ``jobs`` at a time. ``should_stop`` ends it
+    cleanly: each running run is asked to stop and writes a checkpoint of the step it is at."""
     from agent.progress import progress_bar
 
     if budget not in BUDGETS:
@@ -88,15 +91,17 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
     failed: list[str] = []
     bar = progress_bar(total=total, unit="step", desc=f"reproduce ({budget}, {len(runs)} runs, {skipped} already done)", disable=not show_progress)
     try:
-        while pending or running:
+        while (pending or running) and not should_stop():
             while pending and len(running) < jobs:
                 run = pending.pop(0)
                 resume = (run.folder / "checkpoint.pt").exists()
                 command = [sys.executable, "-m", "agent.cli", "train", "--out", str(run.folder), "--quiet", "--device", device]
                 command += ["--resume"] if resume else ["--preset", "paper", "--method", run.method, "--seed", str(run.seed), "--config", str(config_file)]
                 run.folder.parent.mkdir(parents=True, exist_ok=True)
-                log = open(run.folder.parent / f"seed{run.seed}.log", "a")
-                running.append((run, subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)))
+                # Its own session: a Ctrl-C reaches this process only, which then stops each run once.
+                with open(run.folder.parent / f"seed{run.seed}.log", "a") as log:
+                    process = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                running.append((run, process))
             time.sleep(1.0)
             for run, process in list(running):
                 if process.poll() is not None:
@@ -108,7 +113,12 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
             bar.set_postfix_str(active, refresh=True)
     finally:
         for _, process in running:
-            process.terminate()
+            process.terminate()  # a run stops at its next step and writes its checkpoint
+        for _, process in running:
+            try:
+                process.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                process.kill()
         bar.close()
     if failed:
         raise UserError("runs failed: " + "; ".join(failed))

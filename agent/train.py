@@ -134,11 +134,14 @@ def train(
     envs=None,
     stop_after_steps: int | None = None,
     extend: dict | None = None,
+    should_stop=lambda: False,
 ) -> TrainResult:
     """Train (or, with ``resume``, continue) the run in ``run_dir``.
 
     ``extend`` changes a resumed run's budget (``total_steps``, ``max_minutes``); ``stop_after_steps``
-    ends this call early, as a kill would, leaving the latest checkpoint behind."""
+    ends this call early, as a kill would, leaving the latest checkpoint behind. ``should_stop``
+    (checked before each env step) ends it as the budget does: with a checkpoint of that step,
+    which ``resume`` continues."""
     run_dir = Path(run_dir)
     latest = run_dir / "checkpoint.pt"
     payload = None
@@ -236,14 +239,15 @@ def train(
 
     progress_file, last_progress = run_dir / "progress.json", 0.0
 
-    def write_progress(done: bool = False) -> None:
+    def write_progress(final: bool = False) -> None:
         nonlocal last_progress
-        if done or time.perf_counter() - last_progress > 2.0:
+        if final or time.perf_counter() - last_progress > 2.0:
+            done = final and step >= config.total_steps
             progress_file.write_text(json.dumps({"step": step, "total": config.total_steps, "updates": agent.updates, "done": done}))
             last_progress = time.perf_counter()
 
     try:
-        while step < config.total_steps and wall_at_start + elapsed() < budget_s:
+        while step < config.total_steps and wall_at_start + elapsed() < budget_s and not should_stop():
             epsilon = dqn_cfg.exploration.at(step)
             actions = agent.act(frames.stack, epsilon, rng)
             observations, rewards, terminated, truncated, infos = envs.step(actions)
@@ -284,7 +288,7 @@ def train(
         log.close()
     if stop_after_steps is None:
         save_checkpoint()
-        write_progress(done=step >= config.total_steps)
+        write_progress(final=True)
     seconds = max(elapsed(), 1e-9)
     return TrainResult(
         run_dir, step, agent.updates, wall_s, log.rows, agent.rule.best_score,

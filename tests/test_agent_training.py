@@ -55,6 +55,38 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
     assert [r["score"] for r in _rows(tmp_path / "a")] == [r["score"] for r in _rows(tmp_path / "b")]
 
 
+def test_a_stop_request_saves_that_step_and_resuming_equals_an_uninterrupted_run(tmp_path):
+    config = preset("fast", TINY)
+    straight = train(config, tmp_path / "a", device="cpu", show_progress=False)
+    checks = iter(range(10**6))
+    stopped = train(config, tmp_path / "b", device="cpu", show_progress=False, should_stop=lambda: next(checks) == 150)
+    assert stopped.env_steps == 300 == checkpoint.load(tmp_path / "b" / "checkpoint.pt")["step"]
+    resumed = train(None, tmp_path / "b", device="cpu", resume=True, show_progress=False)
+    assert resumed.env_steps == straight.env_steps and resumed.updates == straight.updates
+    a, b = checkpoint.load(tmp_path / "a" / "checkpoint.pt"), checkpoint.load(tmp_path / "b" / "checkpoint.pt")
+    for key in a["network"]:
+        assert torch.equal(a["network"][key], b["network"][key]), key
+
+
+def test_ctrl_c_stops_training_with_a_checkpoint_of_that_step(tmp_path):
+    run = tmp_path / "run"
+    command = [sys.executable, "-m", "agent.cli", "train", "--preset", "fast", "--steps", "100000", "--out", str(run), "--quiet"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    progress = run / "progress.json"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (progress.exists() and json.loads(progress.read_text() or "{}").get("step", 0) > 0):
+        time.sleep(0.1)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 0, stderr
+    saved = checkpoint.load(run / "checkpoint.pt")["step"]
+    assert 0 < saved < 100000
+    assert f"checkpoint saved at step {saved}: dqnbot train --resume --out {run} continues it" in stderr
+    final = json.loads(progress.read_text())
+    assert (final["step"], final["done"]) == (saved, False)
+    assert "Traceback" not in stderr
+
+
 def test_damaged_and_foreign_checkpoints_are_refused(tmp_path):
     (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint at all")
     with pytest.raises(checkpoint.CheckpointError, match="damaged"):

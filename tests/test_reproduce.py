@@ -66,3 +66,16 @@ def test_a_partial_run_is_resumed(tmp_path):
     assert progress_of(first)["done"] and progress_of(first)["step"] == 400
     with pytest.raises(Exception, match="budget"):
         reproduce("huge", 1, out)
+
+
+def test_stopping_the_comparison_stops_each_run_with_a_checkpoint(tmp_path, monkeypatch):
+    from agent import checkpoint
+    from agent.reproduce import BUDGETS, reproduce
+
+    monkeypatch.setitem(BUDGETS, "smoke", {**BUDGETS["smoke"], "total_steps": 100_000})
+    out = tmp_path / "repro"
+    run = run_specs(out, seeds=(0,))[0]
+    reproduce("smoke", 1, out, seeds=(0,), show_progress=False, should_stop=lambda: progress_of(run)["step"] > 0)
+    saved = checkpoint.load(run.folder / "checkpoint.pt")["step"]
+    progress = progress_of(run)
+    assert 0 < saved < 100_000 and (progress["step"], progress["done"]) == (saved, False)
