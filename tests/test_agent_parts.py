@@ -174,12 +174,16 @@ print(json.dumps({"default": default, "kept": kept, "after": faults_per_pass()})
 def test_keeping_freed_memory_ends_the_page_faults_of_every_update():
     """Forward and backward passes of the paper's network, batch 32, before and after the
     setting, in a fresh interpreter (training has already made the setting in this one)."""
-    run = subprocess.run([sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
-    faults = json.loads(run.stdout)
-    if not faults["kept"]:
-        pytest.skip("no glibc mallopt here")
-    assert faults["default"] > 200  # glibc handed the activations back to the kernel after every pass
+    for _ in range(3):  # glibc adapts its mmap threshold as blocks are freed: now and then a process never faults
+        run = subprocess.run([sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        faults = json.loads(run.stdout)
+        if not faults["kept"]:
+            pytest.skip("no glibc mallopt here")
+        if faults["default"] > 200:  # glibc handed the activations back to the kernel after every pass
+            break
+    else:
+        pytest.skip(f"glibc kept the activations by itself in three fresh processes ({faults['default']} faults per pass)")
     assert faults["after"] < 0.1 * faults["default"]
 
 

@@ -187,7 +187,7 @@ def test_nodes_announce_themselves_with_liveliness_tokens(endpoint, node_in_thre
 
 def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
     from mcap.reader import make_reader
-    from mcap_ros2.reader import read_ros2_messages
+    from mcap_ros2.decoder import DecoderFactory
 
     from robot_bridge.recording import Recorder, read_messages, replay
 
@@ -216,9 +216,11 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
         assert reader.get_header().profile == "ros2"
         schemas = {s.name for s in reader.get_summary().schemas.values()}
     assert schemas == {protocol.IMAGE, protocol.LASER_SCAN, protocol.BOOL, protocol.ODOMETRY, protocol.FLOAT64, protocol.TWIST_STAMPED}
-    images = [m for m in read_ros2_messages(str(tmp_path / "run.mcap")) if m.channel.topic == "/dqnbot/camera/image_raw"]
-    assert [bytes(m.ros_msg.data) for m in images] == [frame.tobytes() for frame in frames]
-    assert [m.ros_msg.encoding for m in images] == ["rgb8"] * 20
+    with open(tmp_path / "run.mcap", "rb") as f:
+        decoded = make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/dqnbot/camera/image_raw"])
+        images = [ros_msg for _, _, _, ros_msg in decoded]
+    assert [bytes(image.data) for image in images] == [frame.tobytes() for frame in frames]
+    assert [image.encoding for image in images] == ["rgb8"] * 20
 
     # Replay: the same CDR bytes come out again, in order.
     with open_session(SessionOptions(listen=(endpoint,))) as publisher_side, open_session(SessionOptions(connect=(endpoint,))) as listener:
