@@ -13,16 +13,17 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 
 @dataclass
 class Batch:
-    observations: np.ndarray  # (B, k, h, w) uint8
+    observations: np.ndarray  # (B, k, h, w) uint8, channels-last in memory
     actions: np.ndarray  # (B,) int64
     rewards: np.ndarray  # (B,) float32
     terminals: np.ndarray  # (B,) float32: 1 where the episode terminated (not truncated)
-    next_observations: np.ndarray  # (B, k, h, w) uint8
+    next_observations: np.ndarray  # (B, k, h, w) uint8, channels-last in memory
 
 
 class ReplayBuffer:
@@ -86,11 +87,18 @@ class ReplayBuffer:
             self._write_frame(ended, first_frames[ended], np.ones(len(ended), bool))
 
     def _stacks(self, streams: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """(B, k, h, w) stacks ending at ``positions``, laid out channels-last in memory (a
+        pixel's k values side by side), as the learner's CPU convolutions take them: OpenCV
+        interleaves the k frames in one pass, where converting a (B, k, h, w) array in torch
+        takes 4-5 times longer than the whole sample."""
         slots = positions % self.per_stream
         starts = self.episode_start[streams, slots]
         offsets = np.arange(-(self.frame_stack - 1), 1)
-        frame_positions = np.maximum(positions[:, None] + offsets, starts[:, None])
-        return self.frames[streams[:, None], frame_positions % self.per_stream]
+        frame_slots = np.maximum(positions[:, None] + offsets, starts[:, None]) % self.per_stream
+        h, w = self.frames.shape[2:]
+        planes = [self.frames[streams, frame_slots[:, j]].reshape(-1, w) for j in range(self.frame_stack)]
+        pixels = cv2.merge(planes).reshape(len(streams), h, w, self.frame_stack)
+        return pixels.transpose(0, 3, 1, 2)
 
     def sample(self, batch_size: int) -> Batch:
         """Transitions drawn uniformly from those whose frames are all still held."""

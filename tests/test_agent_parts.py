@@ -83,6 +83,23 @@ def test_replay_wraps_around_without_mixing_old_frames():
     assert (batch.next_observations[:, -1, 0, 0].astype(int) == obs[:, -1] + 1).all()
 
 
+def test_replay_stacks_hold_each_pixel_and_come_channels_last():
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (50, 3, 5), dtype=np.uint8)  # no two alike: a stack's last frame names its step
+    buffer = ReplayBuffer(capacity=100, num_streams=1, frame_shape=(3, 5), frame_stack=4, seed=0)
+    buffer.start(frames[:1])
+    no = np.zeros(1, bool)
+    for t in range(1, 50):
+        buffer.add(np.zeros(1, int), np.zeros(1), no, frames[t : t + 1], no, frames[t : t + 1])
+    batch = buffer.sample(64)
+    for stack, next_stack in zip(batch.observations, batch.next_observations):
+        t = next(i for i in range(50) if np.array_equal(frames[i], stack[-1]))
+        assert np.array_equal(stack, frames[[max(t + j, 0) for j in range(-3, 1)]])
+        assert np.array_equal(next_stack, frames[[max(t + 1 + j, 0) for j in range(-3, 1)]])
+    # The layout the learner's convolutions take on CPU, so no copy is made before them.
+    assert torch.from_numpy(batch.observations).is_contiguous(memory_format=torch.channels_last)
+
+
 def test_replay_memory_at_the_papers_size():
     buffer = ReplayBuffer(capacity=100_000, num_streams=1, frame_shape=(30, 50), frame_stack=4)
     assert buffer.nbytes < 250e6
