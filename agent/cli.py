@@ -7,8 +7,10 @@ torch or pymunk, so they work on a ``pip install dqnbot[pi]``.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import math
 import re
+import signal
 import sys
 from pathlib import Path
 
@@ -229,7 +231,6 @@ def cmd_sim(args: argparse.Namespace) -> None:
 
 def _stop_on_signals():
     """An event set by the first SIGINT or SIGTERM, for a clean stop; a second one acts at once."""
-    import signal
     import threading
 
     stop = threading.Event()
@@ -593,6 +594,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:  # kill -USR1 PID prints where each thread is, for a process that seems stuck
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    except (AttributeError, ValueError):  # no SIGUSR1 (Windows), or stderr is not a file (called from Python)
+        pass
     try:
         args.func(args)
     except UserError as error:

@@ -1,4 +1,5 @@
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -33,3 +34,18 @@ def wait_until(condition, timeout: float = 10.0, every: float = 0.05) -> bool:
             return True
         time.sleep(every)
     return False
+
+
+def stop_process(process: subprocess.Popen, timeout: float = 20.0) -> None:
+    """SIGTERM a dqnbot process and wait for it; one that does not exit fails the test with
+    its output and its threads' tracebacks (dqnbot prints them on SIGUSR1)."""
+    process.terminate()
+    try:
+        process.wait(timeout)
+        return
+    except subprocess.TimeoutExpired:
+        process.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        process.kill()
+        output = process.communicate()[0] if process.stdout else ""
+        pytest.fail(f"{process.args[3:5]} did not exit within {timeout} s of SIGTERM:\n{output[-6000:]}")

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, dqnbot_process, wait_until
+from conftest import ROOT, dqnbot_process, stop_process, wait_until
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
 
@@ -236,8 +236,7 @@ def test_end_to_end_over_zenoh_scores_within_10_percent_of_in_process(endpoint):
             scorer.close()
     finally:
         for process in (runtime, sim):
-            process.terminate()
-            process.wait(20)
+            stop_process(process)
     assert in_process.paper_score > 0.8 * 10 * steps  # the shipped policy drives well
     assert abs(wire.paper_score - in_process.paper_score) <= 0.1 * abs(in_process.paper_score)
     assert wire.progress_m > 0.5 * in_process.progress_m
