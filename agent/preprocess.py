@@ -22,7 +22,8 @@ class ObservationConfig:
     width: int = 0
 
     def validate(self, path: str) -> None:
-        check(self.frame_stack >= 1, f"{path}.frame_stack", f"must be at least 1, got {self.frame_stack}")
+        # The replay buffer interleaves a stack's frames with OpenCV, which takes up to 512 channels.
+        check(1 <= self.frame_stack <= 512, f"{path}.frame_stack", f"must be from 1 to 512, got {self.frame_stack}")
         check(self.height >= 0 and self.width >= 0, f"{path}.height", "sizes must be zero (camera size) or positive")
         check((self.height == 0) == (self.width == 0), f"{path}.width", "set both height and width, or neither")
 

@@ -83,10 +83,11 @@ def test_replay_wraps_around_without_mixing_old_frames():
     assert (batch.next_observations[:, -1, 0, 0].astype(int) == obs[:, -1] + 1).all()
 
 
-def test_replay_stacks_hold_each_pixel_and_come_channels_last():
+@pytest.mark.parametrize("k", [1, 4])
+def test_replay_stacks_hold_each_pixel_and_come_channels_last(k):
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (50, 3, 5), dtype=np.uint8)  # no two alike: a stack's last frame names its step
-    buffer = ReplayBuffer(capacity=100, num_streams=1, frame_shape=(3, 5), frame_stack=4, seed=0)
+    buffer = ReplayBuffer(capacity=100, num_streams=1, frame_shape=(3, 5), frame_stack=k, seed=0)
     buffer.start(frames[:1])
     no = np.zeros(1, bool)
     for t in range(1, 50):
@@ -94,8 +95,8 @@ def test_replay_stacks_hold_each_pixel_and_come_channels_last():
     batch = buffer.sample(64)
     for stack, next_stack in zip(batch.observations, batch.next_observations):
         t = next(i for i in range(50) if np.array_equal(frames[i], stack[-1]))
-        assert np.array_equal(stack, frames[[max(t + j, 0) for j in range(-3, 1)]])
-        assert np.array_equal(next_stack, frames[[max(t + 1 + j, 0) for j in range(-3, 1)]])
+        assert np.array_equal(stack, frames[[max(t + j, 0) for j in range(1 - k, 1)]])
+        assert np.array_equal(next_stack, frames[[max(t + 1 + j, 0) for j in range(1 - k, 1)]])
     # The layout the learner's convolutions take on CPU, so no copy is made before them.
     assert torch.from_numpy(batch.observations).is_contiguous(memory_format=torch.channels_last)
 
@@ -258,6 +259,9 @@ def test_exploration_schedules_and_presets():
         preset("turbo")
     with pytest.raises(ConfigError, match="dqn.gamma"):
         preset("paper", {"dqn": {"gamma": 1.5}})
+    for frame_stack in (0, 513):
+        with pytest.raises(ConfigError, match=f"observation.frame_stack: must be from 1 to 512, got {frame_stack}"):
+            preset("paper", {"observation": {"frame_stack": frame_stack}})
 
 
 @pytest.mark.parametrize("name, message", [("tpu", "unknown torch device 'tpu'"), ("mps", "the learner runs on cpu or cuda")])
