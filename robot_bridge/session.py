@@ -26,7 +26,12 @@ from robot_bridge.protocol import DEFAULT_NAMESPACE, CameraFrame, Keys
 LOW_LATENCY_MAX_BYTES = 65_000
 
 ENDPOINT = re.compile(r"[a-z][a-z0-9-]*/\S+")  # <protocol>/<address>[?<metadata>][#<config>]
-RUST_SOURCE_LOCATION = re.compile(r" at \S+\.rs:\d+\.?")  # zenoh's errors end with where in zenoh they arose
+RUST_SOURCE_LOCATION = re.compile(r" at \S+\.rs:\d+\.?")
+
+
+def _zenoh_error_text(error: Exception) -> str:
+    """A zenoh error in its own words, without the Rust source locations it carries."""
+    return RUST_SOURCE_LOCATION.sub("", str(error))
 
 
 @dataclass(frozen=True)
@@ -83,7 +88,7 @@ def zenoh_config(options: SessionOptions):
         try:
             config = zenoh.Config.from_file(str(path))
         except Exception as error:
-            raise UserError(f"{path}: not a valid zenoh config ({error})") from None
+            raise UserError(f"{path}: not a valid zenoh config ({_zenoh_error_text(error)})") from None
     else:
         config = zenoh.Config()
         config.insert_json5("mode", json.dumps(options.mode))
@@ -112,4 +117,4 @@ def open_session(options: SessionOptions):
         return zenoh.open(zenoh_config(options))
     except zenoh.ZError as error:
         where = ", ".join(options.listen + options.connect) or "the default endpoints"
-        raise UserError(f"cannot open a zenoh session on {where}: {RUST_SOURCE_LOCATION.sub('', str(error))}") from None
+        raise UserError(f"cannot open a zenoh session on {where}: {_zenoh_error_text(error)}") from None

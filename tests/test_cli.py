@@ -82,6 +82,15 @@ def test_an_endpoint_in_use_is_one_error_line_without_zenohs_source_paths(endpoi
     assert ".rs:" not in err and "Traceback" not in err
 
 
+def test_a_bad_zenoh_config_file_is_one_error_line_without_zenohs_source_paths(tmp_path, capsys):
+    config = tmp_path / "zenoh.json5"
+    config.write_text('{ mode: 5 }')
+    assert main(["record", "-o", str(tmp_path / "x.mcap"), "--zenoh-config", str(config), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert f"{config}: not a valid zenoh config" in err and "expected either 'router', 'peer' or 'client'" in err
+    assert ".rs:" not in err and "Traceback" not in err
+
+
 @pytest.mark.parametrize("flags, named", [(["--preset", "fast"], "--preset"), (["--seed", "0"], "--seed")])
 def test_resume_refuses_flags_that_would_change_the_run(tmp_path, flags, named, capsys):
     assert main(["train", "--resume", "--out", str(tmp_path / "run"), *flags]) == 2
