@@ -32,7 +32,7 @@ def test_a_low_latency_peer_talks_to_a_default_one(endpoint, node_low_latency):
             local_obs, *_ = local.step(step % 4)
         env.close()
     finally:
-        stop_process(node)
+        stop_process(node, timeout=10)
 
 
 def test_low_latency_refuses_camera_images_it_cannot_carry(tmp_path, endpoint):
@@ -82,7 +82,7 @@ def test_over_zenoh_equals_in_process_bit_for_bit(endpoint, low_latency):
         assert restarts > 3
         env.close()
     finally:
-        stop_process(node)
+        stop_process(node, timeout=10)
 
 
 @pytest.fixture
@@ -206,7 +206,7 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
             recorder.close()
         env.close()
     finally:
-        stop_process(node)
+        stop_process(node, timeout=10)
     assert recorder.stats.messages == 120  # 20 steps: a command and five sensor messages each
     with open(tmp_path / "run.mcap", "rb") as f:
         reader = make_reader(f)
@@ -276,4 +276,4 @@ def test_training_through_a_sim_node_over_zenoh(endpoint, tmp_path):
         with open(tmp_path / "run" / "evals.csv") as f:
             assert len(list(csv.DictReader(f))) >= 1
     finally:
-        stop_process(node)
+        stop_process(node, timeout=10)
