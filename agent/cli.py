@@ -449,20 +449,31 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train a DQN to drive a two-wheeled robot from its camera, in simulation, and run it on a real robot.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
+        """A subcommand whose --help opens with what it does: its longer description, or its one-line help."""
+        return sub.add_parser(name, help=help, description=description or f"{help[0].upper()}{help[1:]}.")
+
     from robot_bridge.session import add_session_arguments
 
     def sim_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--config", metavar="FILE.toml", help="simulator settings: a [sim] table (see docs/config.md)")
         p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
 
-    p = sub.add_parser("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
+    p = command("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
     sim_options(p)
     p.add_argument("--seed", type=at_least(0), default=0, help="restart position seed (default 0)")
     p.add_argument("--steps", type=at_least(0), default=15, help="drive the scripted policy this many steps first (default 15)")
     p.add_argument("--out", "-o", default="sim-view.png", help="PNG to write (default sim-view.png)")
     p.set_defaults(func=cmd_sim_view)
 
-    p = sub.add_parser("eval", help="score a policy over one evaluation (the paper's test run)")
+    p = command(
+        "eval",
+        help="score a policy over one evaluation (the paper's test run)",
+        description="Drive a run's best network, a checkpoint, an exported model or a built-in policy in the simulator "
+        "for one evaluation and print its metrics: the score, the paper's score, collisions per 1,000 steps, far steps, "
+        "progress along the road and laps of the track.",
+    )
     p.add_argument("target", nargs="?", help="a run folder, a checkpoint or an exported .onnx model; without it, --policy")
     sim_options(p)
     p.add_argument("--policy", choices=("scripted", "random"), default="scripted", help="built-in policy when no target is given")
@@ -473,7 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser(
+    p = command(
         "train",
         help="train a DQN (the paper's preset, or the fast one)",
         description="Train a DQN in the simulator. Writes evals.csv, config.json, TensorBoard scalars, "
@@ -495,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_session_arguments(p)
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset, in parallel")
+    p = command("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset, in parallel")
     p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length (about 13 h on 2 cores); short: 60,000 steps a run (about 75 min on 2 cores); smoke: seconds")
     p.add_argument("--jobs", type=at_least(1), default=2, help="runs at a time (default 2)")
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
@@ -503,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("plot", help="Figure 6 (scores per evaluation by method) or, with --trajectory, Figure 7 (a path)")
+    p = command("plot", help="Figure 6 (scores per evaluation by method) or, with --trajectory, Figure 7 (a path)")
     p.add_argument("runs", help="a folder of runs (Figure 6), or one run or checkpoint (--trajectory)")
     p.add_argument("-o", "--output", required=True, metavar="FILE.png")
     p.add_argument("--trajectory", action="store_true", help="draw the best network's path during one evaluation")
@@ -512,13 +523,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-score", type=positive, default=50000.0, help="the best possible paper score of one evaluation (default 10 x 5000)")
     p.set_defaults(func=cmd_plot)
 
-    p = sub.add_parser("export", help="export a trained network to ONNX with its metadata, and verify it")
+    p = command(
+        "export",
+        help="export a trained network to ONNX with its metadata, and verify it",
+        description="Write the Q-network as ONNX (uint8 frames in, Q-values out, any batch size) with everything the "
+        "runtime needs in its metadata, check it with onnx.checker, then compare onnxruntime with torch on simulator "
+        "observations and print the difference.",
+    )
     p.add_argument("target", help="a run folder (its best.pt) or a checkpoint file")
     p.add_argument("-o", "--output", required=True, metavar="FILE.onnx", help="model file to write, e.g. models/fast.onnx")
     p.add_argument("--samples", type=at_least(1), default=1000, help="simulator observations to verify onnxruntime against torch (default 1000)")
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser(
+    p = command(
         "sim",
         help="run the simulator as a robot node on zenoh (same keys and messages as the robot)",
         description="The simulator on the wire. Lockstep (default): one control step per cmd_vel, sensors carry "
@@ -534,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_sim)
 
-    p = sub.add_parser(
+    p = command(
         "run",
         help="drive a robot (simulated or real) with an exported model; no torch needed",
         description="Subscribes camera and scan, decides with onnxruntime on every new frame, publishes cmd_vel. "
@@ -547,7 +564,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-every", type=non_negative, default=1.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("score", help="score a robot over the wire: the paper's score from its scan, collision and odom")
+    p = command(
+        "score",
+        help="score a robot over the wire: the paper's score from its scan, collision and odom",
+        description="Listen to a robot's scan, collision and odom (the simulator's or the real one's) for a number of "
+        "control steps and print the paper's metrics for that drive. It only listens: run 'dqnbot run' to drive.",
+    )
     sim_options(p)
     add_session_arguments(p)
     p.add_argument("--steps", type=at_least(1), default=5000, help="control steps to score (default 5000)")
@@ -556,13 +578,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     p.set_defaults(func=cmd_score)
 
-    p = sub.add_parser("bench-runtime", help="time one decision (preprocess + inference) of a model on this machine")
+    p = command(
+        "bench-runtime",
+        help="time one decision (preprocess + inference) of a model on this machine",
+        description="Time the runtime's decision (preprocessing and onnxruntime inference) on synthetic camera images, "
+        "back to back (p50, p99) and after an idle control period as on a robot (p50); prints one JSON line, in milliseconds.",
+    )
     p.add_argument("--model", required=True, metavar="FILE.onnx")
     p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1)")
     p.add_argument("--repeats", type=at_least(1), default=2000, help="decisions to time (default 2000)")
     p.set_defaults(func=cmd_bench_runtime)
 
-    p = sub.add_parser(
+    p = command(
         "bridge",
         help="run the Raspberry Pi robot on zenoh: camera, range sensors, motors (same keys as the sim)",
         description="Publishes camera, scan and collision every period and drives the motors from cmd_vel, "
@@ -575,13 +602,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_bridge)
 
-    p = sub.add_parser("record", help="record a robot's namespace to MCAP (ROS 2 profile; Foxglove opens it)")
+    p = command(
+        "record",
+        help="record a robot's namespace to MCAP (ROS 2 profile; Foxglove opens it)",
+        description="Write every sample published under the namespace to an MCAP file (ROS 2 profile, CDR messages "
+        "with their schemas) until Ctrl-C or --duration. Foxglove Studio and ROS 2 tools open it; 'dqnbot replay' plays it.",
+    )
     add_session_arguments(p)
     p.add_argument("--out", "-o", required=True, metavar="FILE.mcap", help="file to write")
     p.add_argument("--duration", type=positive, default=None, help="stop after this many seconds (default: Ctrl-C)")
     p.set_defaults(func=cmd_record)
 
-    p = sub.add_parser("replay", help="publish an MCAP recording again with its original timing")
+    p = command("replay", help="publish an MCAP recording again with its original timing")
     p.add_argument("file", metavar="FILE.mcap")
     add_session_arguments(p)
     p.add_argument("--speed", type=positive, default=1.0, help="playback speed factor (default 1)")

@@ -96,3 +96,17 @@ def test_resume_refuses_flags_that_would_change_the_run(tmp_path, flags, named, 
     assert main(["train", "--resume", "--out", str(tmp_path / "run"), *flags]) == 2
     err = capsys.readouterr().err
     assert f"drop {named} (only --steps and --minutes may change)" in err
+
+
+def test_every_command_says_what_it_does_in_its_help(capsys):
+    from agent.cli import build_parser
+
+    commands = next(action for action in build_parser()._actions if action.dest == "command").choices
+    assert len(commands) >= 13
+    for name, parser in commands.items():
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--help"])
+        usage, _, rest = capsys.readouterr().out.partition("\n\n")
+        description = rest.split("\n\n")[0]
+        assert not description.startswith(("options:", "positional arguments:")), f"dqnbot {name} --help has no description"
+        assert description.rstrip().endswith("."), f"dqnbot {name}: {description!r}"
