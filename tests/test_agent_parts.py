@@ -149,10 +149,14 @@ def test_a_collapse_restores_the_best_network_as_target_only_for_best_target(met
     assert not torch.equal(agent.online.state_dict()["head.0.weight"], best["head.0.weight"])
 
 
-def test_loss_falls_on_a_fixed_batch():
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=CUDA)])
+def test_loss_falls_on_a_fixed_batch(device):
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    agent = DQN(DQNConfig(learning_rate=1e-3, target_update_interval=10**9), (4, 30, 50), torch.device("cpu"))
+    agent = DQN(DQNConfig(learning_rate=1e-3, target_update_interval=10**9), (4, 30, 50), torch.device(device))
     from agent.replay import Batch
 
     batch = Batch(

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 
@@ -53,6 +54,20 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
     for key in a["network"]:
         assert torch.equal(a["network"][key], b["network"][key]), key
     assert [r["score"] for r in _rows(tmp_path / "a")] == [r["score"] for r in _rows(tmp_path / "b")]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_a_run_trained_on_cuda_resumes_there_and_its_networks_evaluate_on_the_cpu(tmp_path):
+    config = preset("fast", TINY)
+    train(config, tmp_path / "run", device="cuda", show_progress=False, stop_after_steps=300)
+    resumed = train(None, tmp_path / "run", device="cuda", resume=True, show_progress=False)
+    assert resumed.env_steps == 480 and resumed.updates == (480 - 64) // 2 + 1
+    from agent.policy import TorchPolicy
+
+    best = checkpoint.load(tmp_path / "run" / "best.pt")
+    assert all(tensor.device.type == "cpu" for tensor in best["network"].values())
+    policy = TorchPolicy.from_state(config, best["network"], device="cpu")
+    assert policy({"camera": np.zeros(config.sim.image_shape, np.uint8)}) in range(4)
 
 
 def test_a_stop_request_saves_that_step_and_resuming_equals_an_uninterrupted_run(tmp_path):
