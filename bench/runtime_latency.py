@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import sys
 import threading
@@ -106,8 +107,8 @@ def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, th
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     robot = subprocess.Popen([sys.executable, "-c", ROBOT, endpoint, str(frames), str(rate_hz), str(int(low_latency))])
     time.sleep(0.5)
-    with open_session(SessionOptions(connect=(endpoint,), low_latency=low_latency)) as brain:
-        runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model, threads), status_every_s=0, out=open("/dev/null", "w"))
+    with open_session(SessionOptions(connect=(endpoint,), low_latency=low_latency)) as brain, open(os.devnull, "w") as quiet:
+        runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model, threads), status_every_s=0, out=quiet)
         thread = threading.Thread(target=runtime.run, kwargs={"should_stop": lambda: robot.poll() is not None})
         thread.start()
         robot.wait()
