@@ -55,8 +55,8 @@ def cpu_has_amx() -> bool:
 
 def learner_precision(device: torch.device) -> tuple[bool, torch.memory_format]:
     """(bf16, memory format) of the learner's arithmetic on ``device``: NHWC convolutions in bf16
-    on AMX CPUs, NHWC fp32 on other CPUs, NCHW fp32 (TF32 matmuls) on CUDA. A checkpoint
-    evaluated the same way scores exactly what its training logged."""
+    on AMX CPUs, NHWC fp32 on other CPUs, NCHW fp32 (TF32 matmuls) on CUDA. bf16 is for the
+    update only; choosing actions always runs in fp32 (``DQN.q_values``)."""
     if device.type == "cpu":
         return cpu_has_amx(), torch.channels_last
     return False, torch.contiguous_format
@@ -102,8 +102,10 @@ class DQN:
 
     @torch.no_grad()
     def q_values(self, frames: np.ndarray) -> torch.Tensor:
-        with self._autocast():
-            return self.online(self._tensor(frames))
+        """The online network's Q-values in fp32, as the exported ONNX model computes them, so
+        that the actions scored in evaluations (and the best network kept) are the ones the
+        deployed policy takes. Only the update runs in bf16."""
+        return self.online(self._tensor(frames))
 
     def act(self, frames: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
         """Epsilon-greedy actions for a batch of stacked frames, in one forward pass."""

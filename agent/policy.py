@@ -28,13 +28,12 @@ class TorchPolicy:
         network = QNetwork(config.observation.frame_stack, *frame_shape)
         network.load_state_dict(state)
         device = resolve_device(device)
-        bf16, memory_format = learner_precision(device)  # as in training, so scores match evals.csv
+        _, memory_format = learner_precision(device)  # fp32 in training's layout, so scores match evals.csv
         network.to(device, memory_format=memory_format).eval()
 
         @torch.no_grad()
         def q_values(frames: np.ndarray) -> torch.Tensor:
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-                return network(torch.from_numpy(frames).to(device).contiguous(memory_format=memory_format))
+            return network(torch.from_numpy(frames).to(device).contiguous(memory_format=memory_format))
 
         return cls(config, q_values, epsilon)
 

@@ -1,5 +1,6 @@
 """The learner's parts, each against hand-worked cases."""
 
+import copy
 import json
 import subprocess
 import sys
@@ -209,18 +210,35 @@ def test_keeping_freed_memory_ends_the_page_faults_of_every_update():
     assert faults["after"] < 0.1 * faults["default"]
 
 
-def test_bf16_q_values_agree_with_fp32():
-    """Tolerance: 0.05 + 3 % of |Q| on a trained-scale network (Q values around 100)."""
+def test_the_updates_bf16_q_values_agree_with_fp32():
+    """The update's arithmetic on AMX CPUs (channels_last, bf16 autocast; the target network held
+    in bf16) against fp32. Tolerance: 0.05 + 3 % of |Q| on a trained-scale network (Q about 100)."""
     torch.manual_seed(0)
-    fp32 = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=False)
-    bf16 = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=True)
+    network = QNetwork(4, 30, 50).to(memory_format=torch.channels_last)
     with torch.no_grad():
-        fp32.online.head[2].bias.add_(100.0)
-    bf16.online.load_state_dict(fp32.online.state_dict())
+        network.head[2].bias.add_(100.0)
+    bf16_weights = copy.deepcopy(network).to(torch.bfloat16)
+    frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (64, 4, 30, 50), dtype=np.uint8))
+    frames = frames.contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        fp32 = network(frames)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            online, target = network(frames), bf16_weights(frames)
+    for q in (online, target):
+        assert q.dtype == torch.float32
+        assert ((fp32 - q).abs() <= 0.05 + 0.03 * fp32.abs()).all()
+        assert not torch.equal(fp32, q)  # bf16 did run
+
+
+def test_actions_are_chosen_in_fp32_even_where_the_update_runs_in_bf16():
+    torch.manual_seed(0)
+    agent = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=True)
+    network = QNetwork(4, 30, 50)  # fp32, NCHW: the arithmetic of the exported model
+    network.load_state_dict(agent.online.state_dict())
     frames = np.random.default_rng(0).integers(0, 256, (64, 4, 30, 50), dtype=np.uint8)
-    a, b = fp32.q_values(frames), bf16.q_values(frames)
-    assert b.dtype == torch.float32
-    assert ((a - b).abs() <= 0.05 + 0.03 * a.abs()).all()
+    with torch.no_grad():
+        expected = network(torch.from_numpy(frames))
+    assert torch.allclose(agent.q_values(frames), expected, rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
