@@ -129,7 +129,7 @@ def _fast() -> dict[str, Any]:
             "loss": "huber",
             "double_dqn": True,
             "learning_rate": 5e-4,
-            "exploration": {"schedule": "linear", "start": 1.0, "end": 0.05, "decay_steps": 30_000},
+            "exploration": {"schedule": "linear", "start": 1.0, "end": 0.2, "decay_steps": 30_000},
         },
         "evaluation": {"interval": 2500, "steps": 5000},
     }
