@@ -64,7 +64,8 @@ def main() -> None:
     for seed in args.seeds:
         run_dir = Path(args.out) / f"seed{seed}"
         config = preset("fast", {"seed": seed, "max_minutes": args.minutes})
-        result = train(config, run_dir, device=args.device, resume=(run_dir / "checkpoint.pt").exists(), show_progress=False)
+        resume = (run_dir / "checkpoint.pt").exists()  # a run from an earlier call continues to --minutes
+        result = train(config, run_dir, device=args.device, resume=resume, show_progress=False, extend={"max_minutes": args.minutes})
         with open(run_dir / "evals.csv") as f:
             rows = list(csv.DictReader(f))
         runs[seed] = rows
