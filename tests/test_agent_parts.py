@@ -1,6 +1,5 @@
 """The learner's parts, each against hand-worked cases."""
 
-import copy
 import json
 import subprocess
 import sys
@@ -211,19 +210,18 @@ def test_keeping_freed_memory_ends_the_page_faults_of_every_update():
 
 
 def test_the_updates_bf16_q_values_agree_with_fp32():
-    """The update's arithmetic on AMX CPUs (channels_last, bf16 autocast; the target network held
-    in bf16) against fp32. Tolerance: 0.05 + 3 % of |Q| on a trained-scale network (Q about 100)."""
+    """The update's own arithmetic on AMX CPUs (the learner's layout and autocast, its target
+    network held in bf16) against fp32. Tolerance: 0.05 + 3 % of |Q| on a trained-scale network
+    (Q about 100)."""
     torch.manual_seed(0)
-    network = QNetwork(4, 30, 50).to(memory_format=torch.channels_last)
+    agent = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=True)
     with torch.no_grad():
-        network.head[2].bias.add_(100.0)
-    bf16_weights = copy.deepcopy(network).to(torch.bfloat16)
-    frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (64, 4, 30, 50), dtype=np.uint8))
-    frames = frames.contiguous(memory_format=torch.channels_last)
-    with torch.no_grad():
-        fp32 = network(frames)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            online, target = network(frames), bf16_weights(frames)
+        agent.online.head[2].bias.add_(100.0)
+    agent.sync_target()
+    frames = np.random.default_rng(0).integers(0, 256, (64, 4, 30, 50), dtype=np.uint8)
+    fp32 = agent.q_values(frames)  # the same layout in fp32 (checked against NCHW below)
+    with torch.no_grad(), agent._autocast():
+        online, target = agent.online(agent._tensor(frames)), agent.target(agent._tensor(frames))
     for q in (online, target):
         assert q.dtype == torch.float32
         assert ((fp32 - q).abs() <= 0.05 + 0.03 * fp32.abs()).all()
