@@ -30,8 +30,10 @@ class Incoming:
 
 class Inbox:
     def __init__(self, maxsize: int = 8192):
-        self.queue: queue.SimpleQueue[Incoming] = queue.SimpleQueue()
-        self.maxsize = maxsize
+        # Not queue.SimpleQueue: when a signal handler runs during its get(timeout) and
+        # finishes after the deadline, it goes on waiting with no timeout at all (CPython
+        # 3.7-3.13), and a node stopped by SIGTERM between messages would never exit.
+        self.queue: queue.Queue[Incoming] = queue.Queue(maxsize)
         self.overflow = 0
 
     def subscriber(self, topic: str | None):
@@ -61,10 +63,10 @@ class Inbox:
         return zenoh.handlers.Callback(on_query, indirect=False)
 
     def _put(self, item: Incoming) -> None:
-        if self.queue.qsize() >= self.maxsize:
+        try:
+            self.queue.put_nowait(item)
+        except queue.Full:
             self.overflow += 1
-        else:
-            self.queue.put(item)
 
     def get(self, timeout: float) -> Incoming | None:
         try:

@@ -151,6 +151,37 @@ def test_out_of_order_commands_are_dropped_and_counted(endpoint, node_in_thread)
     env.close()
 
 
+def test_a_signal_handler_that_outlasts_the_inbox_wait_does_not_make_it_endless():
+    """Every node loop waits on its inbox with a timeout. A signal handler that runs during the
+    wait and ends after the deadline once left queue.SimpleQueue waiting for the next message,
+    however long: a node stopped by SIGTERM between messages never exited."""
+    import signal
+
+    from robot_bridge.node import Inbox, Incoming
+
+    inbox = Inbox()
+    handled = threading.Event()
+
+    def slow_handler(*_):
+        time.sleep(0.5)  # past the wait's 0.2 s deadline
+        handled.set()
+
+    previous = signal.signal(signal.SIGUSR2, slow_handler)
+    interrupt = threading.Timer(0.02, signal.pthread_kill, (threading.main_thread().ident, signal.SIGUSR2))
+    rescue = threading.Timer(5.0, inbox._put, (Incoming("rescue", b"", "", None),))  # ends an endless wait
+    try:
+        interrupt.start()
+        rescue.start()
+        started = time.monotonic()
+        item = inbox.get(timeout=0.2)
+        waited = time.monotonic() - started
+    finally:
+        rescue.cancel()
+        signal.signal(signal.SIGUSR2, previous)
+    assert handled.is_set()
+    assert item is None and waited < 2.0, (item, waited)
+
+
 def test_a_killed_node_raises_one_clear_error_and_a_restarted_one_is_picked_up(endpoint):
     env = _connect_env(endpoint, timeout_s=1.0)  # a late joiner: the env exists before the node
     node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
