@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/runtime_latency.py
 	$(BIN)/python bench/learning_curve.py
 	$(BIN)/python bench/cpu_wakeup.py
+	$(BIN)/python bench/inbox_handover.py
 
 clean:
 	rm -rf $(VENV) runs/demo

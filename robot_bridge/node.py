@@ -9,8 +9,10 @@ Publishers are declared once and reused.
 
 from __future__ import annotations
 
-import queue
+import collections
+import contextlib
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -29,12 +31,21 @@ class Incoming:
 
 
 class Inbox:
+    """Samples handed over by zenoh's threads, read oldest first by the node's one loop.
+
+    A deque and a lock that a new sample releases, not ``queue.SimpleQueue``: when a signal
+    handler runs during ``SimpleQueue.get(timeout=...)`` and ends after the deadline, that get
+    goes on waiting with no timeout (CPython 3.7-3.13), so a node stopped by SIGTERM between
+    messages would never exit. ``queue.Queue`` waits correctly but costs about twice as much
+    per hand-over; a lock's timed acquire is as cheap as SimpleQueue and keeps its deadline.
+    """
+
     def __init__(self, maxsize: int = 8192):
-        # Not queue.SimpleQueue: when a signal handler runs during its get(timeout) and
-        # finishes after the deadline, it goes on waiting with no timeout at all (CPython
-        # 3.7-3.13), and a node stopped by SIGTERM between messages would never exit.
-        self.queue: queue.Queue[Incoming] = queue.Queue(maxsize)
+        self.items: collections.deque[Incoming] = collections.deque()
+        self.maxsize = maxsize
         self.overflow = 0
+        self._arrived = threading.Lock()  # held while the loop has seen every sample
+        self._arrived.acquire()
 
     def subscriber(self, topic: str | None):
         """A handler that queues samples as ``topic`` (None: the sample's own key)."""
@@ -63,16 +74,23 @@ class Inbox:
         return zenoh.handlers.Callback(on_query, indirect=False)
 
     def _put(self, item: Incoming) -> None:
-        try:
-            self.queue.put_nowait(item)
-        except queue.Full:
+        if len(self.items) >= self.maxsize:
             self.overflow += 1
+            return
+        self.items.append(item)
+        if self._arrived.locked():
+            with contextlib.suppress(RuntimeError):  # another thread's sample released it first
+                self._arrived.release()
 
     def get(self, timeout: float) -> Incoming | None:
-        try:
-            return self.queue.get(timeout=max(0.0, timeout))
-        except queue.Empty:
-            return None
+        """The oldest sample, waiting up to ``timeout`` seconds for one; None if none came."""
+        deadline = time.monotonic() + timeout
+        while not self.items:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._arrived.acquire(timeout=remaining)
+        return self.items.popleft()
 
 
 @dataclass

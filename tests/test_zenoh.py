@@ -151,6 +151,51 @@ def test_out_of_order_commands_are_dropped_and_counted(endpoint, node_in_thread)
     env.close()
 
 
+def test_the_inbox_hands_over_every_sample_in_order_from_several_threads():
+    """Two writers with pauses, so that the reader often waits: each sample arrives, in order,
+    and a wait ends when a sample comes, not at its timeout (a lost wake-up)."""
+    from robot_bridge.node import Inbox, Incoming
+
+    per_thread = 5000
+    inbox = Inbox(maxsize=2 * per_thread)
+
+    def produce(name):
+        for i in range(per_thread):
+            inbox._put(Incoming(name, i.to_bytes(4, "little"), "", None))
+            if i % 10 == 0:
+                time.sleep(0.0005)
+
+    producers = [threading.Thread(target=produce, args=(name,)) for name in ("a", "b")]
+    for producer in producers:
+        producer.start()
+    received, slowest_hand_over = {"a": [], "b": []}, 0.0
+    while True:
+        started = time.monotonic()
+        item = inbox.get(timeout=2.0)
+        if item is None:
+            break
+        slowest_hand_over = max(slowest_hand_over, time.monotonic() - started)
+        received[item.topic].append(int.from_bytes(item.payload, "little"))
+    for producer in producers:
+        producer.join()
+    assert received == {"a": list(range(per_thread)), "b": list(range(per_thread))}
+    assert inbox.overflow == 0
+    assert slowest_hand_over < 1.0, slowest_hand_over
+
+
+def test_a_full_inbox_counts_what_it_drops_and_an_empty_one_waits_for_its_timeout():
+    from robot_bridge.node import Inbox, Incoming
+
+    inbox = Inbox(maxsize=3)
+    for i in range(5):
+        inbox._put(Incoming(str(i), b"", "", None))
+    assert [inbox.get(timeout=0).topic for _ in range(3)] == ["0", "1", "2"] and inbox.overflow == 2
+    started = time.monotonic()
+    assert inbox.get(timeout=0.05) is None
+    assert 0.05 <= time.monotonic() - started < 1.0
+    assert inbox.get(timeout=-1.0) is None  # a deadline already passed
+
+
 def test_a_signal_handler_that_outlasts_the_inbox_wait_does_not_make_it_endless():
     """Every node loop waits on its inbox with a timeout. A signal handler that runs during the
     wait and ends after the deadline once left queue.SimpleQueue waiting for the next message,
