@@ -44,7 +44,7 @@ class Inbox:
         self.items: collections.deque[Incoming] = collections.deque()
         self.maxsize = maxsize
         self.overflow = 0
-        self._arrived = threading.Lock()  # held while the loop has seen every sample
+        self._arrived = threading.Lock()  # released by each new sample, taken by a waiting get
         self._arrived.acquire()
 
     def subscriber(self, topic: str | None):
