@@ -110,6 +110,8 @@ def export(target: str | Path, out: str | Path, samples: int = 1000, seed: int =
         )  # fmt: skip
     quiet.setLevel(level)
     model = program.model_proto
+    for node in model.graph.node:  # the exporter's tracing notes: Python stack traces, with the paths of this machine
+        del node.metadata_props[:]
     model.doc_string = f"dqnbot Q-network ({spec.preset} preset, {spec.method}, seed {spec.seed}, {spec.steps} steps)"
     del model.metadata_props[:]
     for key, value in spec.metadata().items():

@@ -80,6 +80,7 @@ def test_shipped_model_describes_itself():
     assert spec.period_s == 0.2 and spec.preset == "fast"
     graph_input = model.graph.input[0].type.tensor_type
     assert graph_input.elem_type == onnx.TensorProto.UINT8 and graph_input.shape.dim[0].dim_param  # dynamic batch
+    assert not any(node.metadata_props for node in model.graph.node)  # no exporter stack traces, no paths
 
 
 def test_bench_runtime_measures_decisions_back_to_back_and_after_an_idle_period():
@@ -107,6 +108,7 @@ def test_export_verifies_onnxruntime_against_torch(tmp_path):
     for batch in (1, 7):
         assert session.run(None, {"frames": np.zeros((batch, 4, 30, 50), np.uint8)})[0].shape == (batch, 4)
     assert json.loads(session.get_modelmeta().custom_metadata_map["dqnbot"])["steps"] > 0
+    assert ROOT.encode() not in (tmp_path / "m.onnx").read_bytes()  # no stack traces of this machine
 
 
 def test_a_model_without_metadata_is_refused_with_one_line(tmp_path):
