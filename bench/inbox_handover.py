@@ -28,7 +28,7 @@ class _StdlibQueue:
     def __init__(self, cls):
         self.queue = cls()
 
-    def _put(self, item) -> None:
+    def put(self, item) -> None:
         self.queue.put(item)
 
     def get(self, timeout: float):
@@ -43,14 +43,14 @@ def round_trip_us(make, round_trips: int) -> float:
 
     def echo() -> None:
         for _ in range(round_trips):
-            back._put(there.get(timeout=1.0))
+            back.put(there.get(timeout=1.0))
 
     echoer = threading.Thread(target=echo)
     echoer.start()
     times = []
     for i in range(round_trips):
         start = time.perf_counter()
-        there._put(i)
+        there.put(i)
         back.get(timeout=1.0)
         times.append(time.perf_counter() - start)
     echoer.join()

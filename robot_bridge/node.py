@@ -54,7 +54,7 @@ class Inbox:
         def on_sample(sample) -> None:
             attachment = sample.attachment
             name = str(sample.key_expr) if topic is None else topic
-            self._put(Incoming(name, sample.payload.to_bytes(), str(sample.encoding), None if attachment is None else attachment.to_bytes()))
+            self.put(Incoming(name, sample.payload.to_bytes(), str(sample.encoding), None if attachment is None else attachment.to_bytes()))
 
         return zenoh.handlers.Callback(on_sample, indirect=False)
 
@@ -64,7 +64,7 @@ class Inbox:
         def on_query(query) -> None:
             payload, attachment = query.payload, query.attachment
             encoding = query.encoding
-            self._put(
+            self.put(
                 Incoming(
                     topic, b"" if payload is None else payload.to_bytes(), "" if encoding is None else str(encoding),
                     None if attachment is None else attachment.to_bytes(), query,
@@ -73,7 +73,8 @@ class Inbox:
 
         return zenoh.handlers.Callback(on_query, indirect=False)
 
-    def _put(self, item: Incoming) -> None:
+    def put(self, item: Incoming) -> None:
+        """Queue a sample (from zenoh's threads, or any other); counted and dropped when full."""
         if len(self.items) >= self.maxsize:
             self.overflow += 1
             return

@@ -161,7 +161,7 @@ def test_the_inbox_hands_over_every_sample_in_order_from_several_threads():
 
     def produce(name):
         for i in range(per_thread):
-            inbox._put(Incoming(name, i.to_bytes(4, "little"), "", None))
+            inbox.put(Incoming(name, i.to_bytes(4, "little"), "", None))
             if i % 10 == 0:
                 time.sleep(0.0005)
 
@@ -188,7 +188,7 @@ def test_a_full_inbox_counts_what_it_drops_and_an_empty_one_waits_for_its_timeou
 
     inbox = Inbox(maxsize=3)
     for i in range(5):
-        inbox._put(Incoming(str(i), b"", "", None))
+        inbox.put(Incoming(str(i), b"", "", None))
     assert [inbox.get(timeout=0).topic for _ in range(3)] == ["0", "1", "2"] and inbox.overflow == 2
     started = time.monotonic()
     assert inbox.get(timeout=0.05) is None
@@ -213,7 +213,7 @@ def test_a_signal_handler_that_outlasts_the_inbox_wait_does_not_make_it_endless(
 
     previous = signal.signal(signal.SIGUSR2, slow_handler)
     interrupt = threading.Timer(0.02, signal.pthread_kill, (threading.main_thread().ident, signal.SIGUSR2))
-    rescue = threading.Timer(5.0, inbox._put, (Incoming("rescue", b"", "", None),))  # ends an endless wait
+    rescue = threading.Timer(5.0, inbox.put, (Incoming("rescue", b"", "", None),))  # ends an endless wait
     try:
         interrupt.start()
         rescue.start()
