@@ -308,7 +308,8 @@ def cmd_run(args: argparse.Namespace) -> None:
             stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set)
         finally:
             runtime.close()
-    print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}, robot stopped")
+    over = f" over the last {len(stats.latencies_ms):,}" if len(stats.latencies_ms) < stats.decisions else ""
+    print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}{over}, robot stopped")
 
 
 def cmd_bench_runtime(args: argparse.Namespace) -> None:

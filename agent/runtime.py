@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,13 +75,23 @@ def latency_text(latencies_ms) -> str:
     return f"latency p50 {p50:.2f} ms, p99 {p99:.2f} ms"
 
 
+LATENCY_HISTORY = 100_000  # decisions whose latencies are kept: 5.5 hours at 5 Hz, a few MB
+
+
+def _recent() -> deque:
+    return deque(maxlen=LATENCY_HISTORY)
+
+
 @dataclass
 class RuntimeStats:
+    """Counts since the start; latencies of the last LATENCY_HISTORY decisions, so that a robot
+    left driving for days does not grow without bound."""
+
     decisions: int = 0
     stale_stops: int = 0
     overruns: int = 0
-    latencies_ms: list = field(default_factory=list)  # camera sample arrival to cmd_vel published
-    decision_ms: list = field(default_factory=list)  # of which: preprocessing, inference and publishing
+    latencies_ms: deque = field(default_factory=_recent)  # camera sample arrival to cmd_vel published
+    decision_ms: deque = field(default_factory=_recent)  # of which: preprocessing, inference and publishing
 
 
 class Runtime:

@@ -114,12 +114,12 @@ def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, th
         robot.wait()
         thread.join(10)
         runtime.close()
-    latencies = np.array(runtime.stats.latencies_ms[10:])
+    latencies = np.array(runtime.stats.latencies_ms)[10:]
     return {
         "decisions": runtime.stats.decisions,
         "arrival_to_cmd_vel_ms_p50": round(float(np.percentile(latencies, 50)), 4),
         "arrival_to_cmd_vel_ms_p99": round(float(np.percentile(latencies, 99)), 4),
-        "decision_in_loop_ms_p50": round(float(np.percentile(runtime.stats.decision_ms[10:], 50)), 4),
+        "decision_in_loop_ms_p50": round(float(np.percentile(np.array(runtime.stats.decision_ms)[10:], 50)), 4),
     }  # fmt: skip
 
 

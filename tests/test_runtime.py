@@ -205,6 +205,29 @@ def test_stale_frames_stop_the_robot_and_fresh_ones_resume_it(endpoint):
     robot.close()
 
 
+def test_the_runtime_keeps_only_recent_latencies(endpoint, monkeypatch):
+    """A robot left driving for days must not grow: counts go on, latencies are a window."""
+    from agent import runtime as runtime_module
+
+    monkeypatch.setattr(runtime_module, "LATENCY_HISTORY", 5)
+    robot = FakeRobot(endpoint)
+    with open_session(SessionOptions(connect=(endpoint,))) as session:
+        runtime = runtime_module.Runtime(session, protocol.Keys(), runtime_module.OnnxPolicy(MODEL), status_every_s=0)
+        thread = threading.Thread(target=runtime.run, kwargs={"max_steps": 12})
+        thread.start()
+        try:
+            deadline = time.monotonic() + 20  # the first frames may come before the sessions meet
+            while thread.is_alive() and time.monotonic() < deadline:
+                robot.publish()
+                time.sleep(0.05)
+        finally:
+            thread.join(10)
+            runtime.close()
+    robot.close()
+    assert runtime.stats.decisions == 12
+    assert len(runtime.stats.latencies_ms) == len(runtime.stats.decision_ms) == 5
+
+
 def test_sigterm_and_sigint_publish_a_stop_and_exit_cleanly(endpoint):
     for sig in (signal.SIGINT, signal.SIGTERM):
         robot = FakeRobot(endpoint)
