@@ -115,7 +115,7 @@ class Runtime:
         self.last_frame_at = -np.inf
         self.stopped_for_staleness = False
         self.scan: protocol.Scan | None = None
-        self._window: list[float] = []
+        self._window = _recent()  # latencies since the last status line (bounded: status lines may be off)
 
     # --- parts ----------------------------------------------------------------------------
     def publish(self, linear: float, angular: float) -> None:
@@ -174,7 +174,7 @@ class Runtime:
                 f"{len(self._window) / self.status.every_s:.1f} decisions/s | {latency_text(self._window)} | dropped: {self.counters.rejected} malformed, "
                 f"{self.counters.out_of_order} out of order | overruns {self.stats.overruns}" + (" | STOPPED (stale)" if self.stopped_for_staleness else "")
             )
-            self._window = []
+            self._window.clear()
 
     def run(self, max_steps: int | None = None, should_stop=lambda: False) -> RuntimeStats:
         next_tick = time.monotonic() + self.period_s

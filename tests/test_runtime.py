@@ -225,7 +225,7 @@ def test_the_runtime_keeps_only_recent_latencies(endpoint, monkeypatch):
             runtime.close()
     robot.close()
     assert runtime.stats.decisions == 12
-    assert len(runtime.stats.latencies_ms) == len(runtime.stats.decision_ms) == 5
+    assert len(runtime.stats.latencies_ms) == len(runtime.stats.decision_ms) == len(runtime._window) == 5  # no status lines: no clearing
 
 
 def test_sigterm_and_sigint_publish_a_stop_and_exit_cleanly(endpoint):
