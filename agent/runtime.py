@@ -75,7 +75,7 @@ def latency_text(latencies_ms) -> str:
     return f"latency p50 {p50:.2f} ms, p99 {p99:.2f} ms"
 
 
-LATENCY_HISTORY = 100_000  # decisions whose latencies are kept: 5.5 hours at 5 Hz, a few MB
+LATENCY_HISTORY = 100_000  # decisions whose latencies are kept: 5.5 hours at 5 Hz, about 3 MB per history
 
 
 def _recent() -> deque:
