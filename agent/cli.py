@@ -362,8 +362,8 @@ def cmd_score(args: argparse.Namespace) -> None:
         finally:
             scorer.close()
     if args.path_png:
-        from sim.render import base_map, save_png
         from agent.plots import draw_path
+        from sim.render import base_map, save_png
 
         save_png(args.path_png, draw_path(base_map(build_track(config.track)), build_track(config.track), result.path))
     print(json.dumps(result.metrics.as_dict()) if args.json else f"over the wire: {result.metrics.summary()}")

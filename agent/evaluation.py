@@ -6,8 +6,9 @@ loop scores a torch network, an ONNX model or a scripted controller.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 

@@ -22,12 +22,11 @@ from agent import checkpoint
 from agent.config import TrainConfig, config_dict
 from agent.network import QNetwork
 from agent.preprocess import Preprocessor
+from robot_bridge import __version__
 from robot_bridge.actions import ACTION_NAMES
 from robot_bridge.errors import UserError
 from robot_bridge.modelspec import ModelSpec
-from robot_bridge import __version__
 from robot_bridge.tomlconfig import from_dict
-
 
 
 @dataclass

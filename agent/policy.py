@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -23,7 +23,7 @@ class TorchPolicy:
         self.rng = np.random.default_rng(seed)
 
     @classmethod
-    def from_state(cls, config: TrainConfig, state: dict, device: str = "cpu", epsilon: float = 0.0) -> "TorchPolicy":
+    def from_state(cls, config: TrainConfig, state: dict, device: str = "cpu", epsilon: float = 0.0) -> TorchPolicy:
         frame_shape = Preprocessor(config.observation, config.sim.image_shape).frame_shape
         network = QNetwork(config.observation.frame_stack, *frame_shape)
         network.load_state_dict(state)

@@ -28,7 +28,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from machine import describe  # noqa: E402
 
-
 MODEL = Path(__file__).parent.parent / "models" / "fast.onnx"
 
 

@@ -175,7 +175,7 @@ def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -
         print(f"motors: {config.motors.driver} on GPIO {config.motors.left_pins} (left), {config.motors.right_pins} (right): found, stopped", file=out)
         for name, read in (("camera", hardware.camera.read), ("ranges", hardware.ranges.read)):
             try:
-                for i in range(3):
+                for _ in range(3):
                     value = read()
                     if name == "camera":
                         print(f"camera: {value.shape[1]}x{value.shape[0]} rgb8, mean {value.mean():.0f}", file=out)

@@ -46,7 +46,7 @@ class ModelSpec:
         return {METADATA_KEY: json.dumps(data), **flat}
 
     @classmethod
-    def from_metadata(cls, metadata: dict[str, str], source: str = "model") -> "ModelSpec":
+    def from_metadata(cls, metadata: dict[str, str], source: str = "model") -> ModelSpec:
         if METADATA_KEY not in metadata:
             raise ModelError(f"{source}: no dqnbot metadata (export models with 'dqnbot export')")
         try:

@@ -46,7 +46,7 @@ class SessionOptions:
     extra: dict = field(default_factory=dict)  # more config entries, key path -> value
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "SessionOptions":
+    def from_args(cls, args: argparse.Namespace) -> SessionOptions:
         return cls(args.namespace, tuple(args.listen or ()), tuple(args.connect or ()), args.zenoh_config, args.multicast,
                    low_latency=args.low_latency)  # fmt: skip
 

@@ -18,6 +18,7 @@ from sim.physics import PhysicsWorld, substeps_for
 from sim.sensors import RangeSensors
 from sim.track import build_track
 
+
 @dataclass
 class StepResult:
     collided: np.ndarray  # (N,) bool: touched a wall this step; the step is terminal

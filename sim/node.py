@@ -14,7 +14,6 @@ import json
 import time
 from dataclasses import dataclass
 
-
 from robot_bridge import protocol
 from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys, Meta

@@ -8,9 +8,9 @@ camera and the restarts: a class map (wall, floor, line) and the clearance to th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable
 
 import cv2
 
