@@ -7,10 +7,10 @@ import time
 import cv2
 import numpy as np
 import pytest
-from conftest import dqnbot_process, wait_until
-from fakes import FakeSMBus, FakeVL53L0X
 from gpiozero.pins.mock import MockFactory, MockPWMPin, MockTriggerPin
 
+from conftest import dqnbot_process, wait_until
+from fakes import FakeSMBus, FakeVL53L0X
 from robot_bridge import protocol
 from robot_bridge.actions import MotionConfig
 from robot_bridge.bridge import Bridge, check, open_hardware
@@ -318,6 +318,7 @@ def test_only_the_runtimes_credentials_may_drive(endpoint, video, tmp_path):
     """The documented ACL config (docs/examples): the runtime drives, an observer cannot, and a
     session without credentials is refused."""
     import zenoh
+
     from conftest import ROOT
 
     examples = f"{ROOT}/docs/examples"

@@ -4,10 +4,10 @@ import math
 import struct
 
 import pytest
-from conftest import dqnbot_process
 
 from agent.plots import collapses, load_runs, summary
 from agent.reproduce import progress_of, run_specs
+from conftest import dqnbot_process
 
 
 def _png_size(path):

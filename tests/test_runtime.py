@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, dqnbot_process, stop_process, wait_until
 
+from conftest import ROOT, dqnbot_process, stop_process, wait_until
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
 

@@ -5,8 +5,8 @@ import time
 
 import numpy as np
 import pytest
-from conftest import dqnbot_process, free_port, stop_process, wait_until
 
+from conftest import dqnbot_process, free_port, stop_process, wait_until
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
 from sim import RoadEnv, SimConfig
