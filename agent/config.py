@@ -59,6 +59,8 @@ class DQNConfig:
     learning_starts: int = 10_000  # env steps of collection before the first update
     updates_per_step: float = 1.0  # learning updates per env step (summed over envs)
     target_update_interval: int = 1000  # C, in learning updates
+    slow_target_from_step: int = 0  # env steps; from then on C is slow_target_update_interval (0: never)
+    slow_target_update_interval: int = 2000
     loss: Literal["squared", "huber"] = "squared"
     reward_scale: float = 0.01  # the learner's Q-values are in units of this times the reward
     double_dqn: bool = False
@@ -74,10 +76,18 @@ class DQNConfig:
         check(self.buffer_size >= 100, f"{path}.buffer_size", f"must be at least 100, got {self.buffer_size}")
         check(self.learning_starts >= self.batch_size, f"{path}.learning_starts", "must be at least the batch size")
         check(self.updates_per_step > 0, f"{path}.updates_per_step", f"must be positive, got {self.updates_per_step}")
-        check(self.target_update_interval >= 1, f"{path}.target_update_interval", "must be at least 1")
+        for name in ("target_update_interval", "slow_target_update_interval"):
+            check(getattr(self, name) >= 1, f"{path}.{name}", f"must be at least 1, got {getattr(self, name)}")
+        check(self.slow_target_from_step >= 0, f"{path}.slow_target_from_step", f"must be zero or positive, got {self.slow_target_from_step}")
         check(self.learning_rate > 0, f"{path}.learning_rate", f"must be positive, got {self.learning_rate}")
         check(self.reward_scale > 0, f"{path}.reward_scale", f"must be positive, got {self.reward_scale}")
         check(self.max_grad_norm >= 0, f"{path}.max_grad_norm", f"must be zero or positive, got {self.max_grad_norm}")
+
+    def target_update_interval_at(self, step: int) -> int:
+        """C for the updates made at env step ``step``."""
+        if self.slow_target_from_step and step >= self.slow_target_from_step:
+            return self.slow_target_update_interval
+        return self.target_update_interval
 
 
 @dataclass(frozen=True)
@@ -125,7 +135,10 @@ def _fast() -> dict[str, Any]:
         "dqn": {
             "learning_starts": 2000,
             "updates_per_step": 0.25,
+            # the target copied often while the robot learns to drive, then seldom (docs/paper.md)
             "target_update_interval": 500,
+            "slow_target_from_step": 32_000,
+            "slow_target_update_interval": 2000,
             "loss": "huber",
             "double_dqn": True,
             "learning_rate": 5e-4,

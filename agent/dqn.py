@@ -132,8 +132,9 @@ class DQN:
             return F.smooth_l1_loss(q, y)
         return F.mse_loss(q, y)
 
-    def update(self, batch: Batch) -> torch.Tensor:
-        """One gradient step; returns the loss as a tensor (no host sync)."""
+    def update(self, batch: Batch, env_step: int = 0) -> torch.Tensor:
+        """One gradient step, made at ``env_step`` (which sets the target's copy interval);
+        returns the loss as a tensor (no host sync)."""
         loss = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -141,7 +142,7 @@ class DQN:
             torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
         self.optimizer.step()
         self.updates += 1
-        if self.updates % self.config.target_update_interval == 0:
+        if self.updates % self.config.target_update_interval_at(env_step) == 0:
             self.sync_target()
         return loss.detach()
 

@@ -268,7 +268,7 @@ def train(
                 credit += n * dqn_cfg.updates_per_step
                 while credit >= 1.0:
                     credit -= 1.0
-                    losses.append(agent.update(buffer.sample(dqn_cfg.batch_size)))
+                    losses.append(agent.update(buffer.sample(dqn_cfg.batch_size), step))
                     if agent.updates % config.evaluation.interval == 0:
                         wall_s = wall_at_start + elapsed()
                         last_eval = f"{run_evaluation().score:.0f}"

@@ -76,12 +76,15 @@ def main() -> None:
             "bench": "learning_curve", "seed": seed, "minutes": args.minutes,
             "bar_reached_s": float(first["wall_s"]) if first else None,
             "bar_eval": {k: first[k] for k in ("far_fraction", "collisions_per_1000", "progress_m", "laps")} if first else None,
+            "evals_at_bar": sum(map(meets_bar, rows)), "evals": len(rows),
             "best_paper_score": float(best.get("paper_score", "nan")), "env_steps": result.env_steps,
             "env_steps_per_s": round(result.env_steps_per_s, 1), "updates_per_s": round(result.updates_per_s, 1),
         }), flush=True)  # fmt: skip
     Path(args.png).parent.mkdir(parents=True, exist_ok=True)
     plot(runs, Path(args.png))
-    print(json.dumps({"bench": "learning_curve", "summary": f"{reached}/{len(args.seeds)} seeds reached the bar", **describe(), "png": args.png}))
+    at_bar = sum(sum(map(meets_bar, rows)) for rows in runs.values())
+    summary = f"{reached}/{len(args.seeds)} seeds reached the bar; {at_bar} of {sum(map(len, runs.values()))} evaluations at it"
+    print(json.dumps({"bench": "learning_curve", "summary": summary, **describe(), "png": args.png}))
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from agent.config import BestTargetConfig, DQNConfig, ExplorationConfig, preset
 from agent.dqn import DQN, resolve_device, td_targets
 from agent.network import MaxPool2x2, QNetwork
 from agent.preprocess import FrameStack, ObservationConfig, Preprocessor, to_gray
-from agent.replay import ReplayBuffer
+from agent.replay import Batch, ReplayBuffer
 from robot_bridge.errors import UserError
 from robot_bridge.tomlconfig import ConfigError
 
@@ -157,19 +157,37 @@ def test_loss_falls_on_a_fixed_batch(device):
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     agent = DQN(DQNConfig(learning_rate=1e-3, target_update_interval=10**9), (4, 30, 50), torch.device(device))
-    from agent.replay import Batch
+    batch = _random_batch(rng)
+    first = agent.update(batch).item()
+    for _ in range(60):
+        last = agent.update(batch).item()
+    assert last < 0.2 * first
 
-    batch = Batch(
+
+def _random_batch(rng: np.random.Generator) -> Batch:
+    return Batch(
         observations=rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8),
         actions=rng.integers(0, 4, 32),
         rewards=rng.choice([10.0, 0.0, -20.0], 32).astype(np.float32),
         terminals=(rng.random(32) < 0.2).astype(np.float32),
         next_observations=rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8),
     )
-    first = agent.update(batch).item()
-    for _ in range(60):
-        last = agent.update(batch).item()
-    assert last < 0.2 * first
+
+
+def test_the_target_is_copied_every_c_updates_and_every_slow_c_from_the_switch_step():
+    config = DQNConfig(target_update_interval=3, slow_target_from_step=100, slow_target_update_interval=5)
+    assert [config.target_update_interval_at(step) for step in (0, 99, 100, 10**6)] == [3, 3, 5, 5]
+    assert DQNConfig(target_update_interval=3).target_update_interval_at(10**6) == 3  # 0: never slower
+    torch.manual_seed(0)
+    agent = DQN(config, (4, 30, 50), torch.device("cpu"), bf16=False)
+    batch = _random_batch(np.random.default_rng(0))
+    copied = []
+    for env_step in [10 * i for i in range(8)] + [100 + 10 * i for i in range(8)]:
+        agent.update(batch, env_step)
+        online, target = agent.online.state_dict(), agent.target.state_dict()
+        if all(torch.equal(online[k], target[k]) for k in online):
+            copied.append(agent.updates)
+    assert copied == [3, 6, 10, 15]  # every 3 updates before env step 100, every 5 from update 9 there on
 
 
 PAGE_FAULTS = """
@@ -279,6 +297,10 @@ def test_exploration_schedules_and_presets():
         preset("turbo")
     with pytest.raises(ConfigError, match="dqn.gamma"):
         preset("paper", {"dqn": {"gamma": 1.5}})
+    with pytest.raises(ConfigError, match="dqn.slow_target_update_interval: must be at least 1, got 0"):
+        preset("fast", {"dqn": {"slow_target_update_interval": 0}})
+    with pytest.raises(ConfigError, match="dqn.slow_target_from_step: must be zero or positive, got -1"):
+        preset("fast", {"dqn": {"slow_target_from_step": -1}})
     for frame_stack in (0, 513):
         with pytest.raises(ConfigError, match=f"observation.frame_stack: must be from 1 to 512, got {frame_stack}"):
             preset("paper", {"observation": {"frame_stack": frame_stack}})
