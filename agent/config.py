@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from agent.preprocess import ObservationConfig
-from robot_bridge.tomlconfig import check, from_dict, to_dict
+from robot_bridge.tomlconfig import check, check_positive, from_dict, to_dict
 from sim.config import SimConfig
 
 
@@ -75,13 +75,10 @@ class DQNConfig:
         check(self.batch_size >= 1, f"{path}.batch_size", f"must be at least 1, got {self.batch_size}")
         check(self.buffer_size >= 100, f"{path}.buffer_size", f"must be at least 100, got {self.buffer_size}")
         check(self.learning_starts >= self.batch_size, f"{path}.learning_starts", "must be at least the batch size")
-        check(self.updates_per_step > 0, f"{path}.updates_per_step", f"must be positive, got {self.updates_per_step}")
         for name in ("target_update_interval", "slow_target_update_interval"):
             check(getattr(self, name) >= 1, f"{path}.{name}", f"must be at least 1, got {getattr(self, name)}")
-        check(self.slow_target_from_step >= 0, f"{path}.slow_target_from_step", f"must be zero or positive, got {self.slow_target_from_step}")
-        check(self.learning_rate > 0, f"{path}.learning_rate", f"must be positive, got {self.learning_rate}")
-        check(self.reward_scale > 0, f"{path}.reward_scale", f"must be positive, got {self.reward_scale}")
-        check(self.max_grad_norm >= 0, f"{path}.max_grad_norm", f"must be zero or positive, got {self.max_grad_norm}")
+        check_positive(self, path, "updates_per_step", "learning_rate", "reward_scale")
+        check_positive(self, path, "slow_target_from_step", "max_grad_norm", zero_ok=True)
 
     def target_update_interval_at(self, step: int) -> int:
         """C for the updates made at env step ``step``."""
