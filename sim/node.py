@@ -121,8 +121,8 @@ class SimNode:
     # --- simulation ---------------------------------------------------------------------
     def _step(self, meta: Meta) -> None:
         self._observation, _, collided, truncated, info = self.env.step_twist(*self._twist())
+        self.stats.steps += 1  # before the reply, so that whoever has the reply also sees the count
         self._publish(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
-        self.stats.steps += 1
         if (collided or truncated) and not self.lockstep:  # like a robot put back on the road
             self._observation, _ = self.env.reset()
 
