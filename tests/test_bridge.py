@@ -235,8 +235,8 @@ def test_bridge_publishes_sensors_and_obeys_fresh_commands_only(endpoint, bridge
         send("cmd_vel", protocol.Command(*ACTIONS[0]))
         assert wait_until(lambda: pins[0].state > 0.3)  # forward: left forward pin driven
         send("cmd_vel", protocol.Command(-0.25, 0.0), stamp=protocol.now_ns() - 5_000_000_000)  # stale by 5 s
-        time.sleep(0.1)
-        assert pins[0].state > 0.3 and node.gate.freshness.stale == 1
+        assert wait_until(lambda: node.gate.freshness.stale == 1)
+        assert pins[0].state > 0.3  # still driving forward: the stale command was not obeyed
         assert wait_until(lambda: max(p.state for p in pins) == 0, timeout=2.0)  # watchdog: 2.5 x 0.2 s
         assert node.gate.watchdog_stops == 1
         send("cmd_vel", protocol.Command(*ACTIONS[0]))
