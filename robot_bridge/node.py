@@ -104,9 +104,9 @@ class Counters:
     by_topic: dict = field(default_factory=dict)
 
     def reject(self, topic: str, error: Exception) -> None:
-        self.rejected += 1
         self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
         self.last_reject = f"{topic}: {error}"
+        self.rejected += 1  # last: whoever sees the total sees the rest of this reject too
 
 
 class Publishers:

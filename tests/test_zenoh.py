@@ -125,9 +125,8 @@ def test_malformed_payloads_are_counted_and_dropped_and_the_node_keeps_answering
                 attachment = None if kind == 3 else protocol.pack_meta(10**9 + i, protocol.now_ns())
                 publisher.put(payload, encoding=zenoh.Encoding(encoding), attachment=attachment)
             publisher.undeclare()
-    # by_topic is written after the total: waiting on it leaves no window between the two
-    assert wait_until(lambda: node_in_thread.counters.by_topic == {"cmd_vel": 1000, "estop": 1000}, timeout=20), node_in_thread.counters
-    assert node_in_thread.counters.rejected == 2000
+    assert wait_until(lambda: node_in_thread.counters.rejected == 2000, timeout=20), node_in_thread.counters
+    assert node_in_thread.counters.by_topic == {"cmd_vel": 1000, "estop": 1000}
     observation, reward, *_ = env.step(0)  # still answering, correctly
     assert observation["camera"].shape == (30, 50, 3) and reward in (10.0, 0.0, -20.0)
     env.close()
