@@ -299,7 +299,9 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
     with open_session(SessionOptions(listen=(endpoint,))) as publisher_side, open_session(SessionOptions(connect=(endpoint,))) as listener:
         received = []
         subscriber = listener.declare_subscriber("dqnbot/camera/image_raw", lambda s: received.append(s.payload.to_bytes()))
-        time.sleep(0.5)
+        probe = publisher_side.declare_publisher("dqnbot/camera/image_raw")
+        assert wait_until(lambda: probe.matching_status.matching)  # the subscription reached the replaying session
+        probe.undeclare()
         messages, closed = read_messages(tmp_path / "run.mcap")
         assert closed
         assert replay(publisher_side, messages, speed=20.0) == 120
