@@ -253,11 +253,12 @@ def test_a_killed_node_raises_one_clear_error_and_a_restarted_one_is_picked_up(e
 
 def _node_alive(endpoint, name="sim", timeout=10.0) -> bool:
     """Whether the node ``name`` announces its liveliness token on ``endpoint`` within ``timeout``."""
+    keys = protocol.Keys()
     with open_session(SessionOptions(connect=(endpoint,))) as session:
         def alive():
-            return [str(reply.ok.key_expr) for reply in session.liveliness().get("dqnbot/alive/*", timeout=1.0) if reply.ok]
+            return [str(reply.ok.key_expr) for reply in session.liveliness().get(keys.alive("*"), timeout=1.0) if reply.ok]
 
-        return wait_until(lambda: f"dqnbot/alive/{name}" in alive(), timeout=timeout)
+        return wait_until(lambda: keys.alive(name) in alive(), timeout=timeout)
 
 
 def test_nodes_announce_themselves_with_liveliness_tokens(endpoint, node_in_thread):
