@@ -7,8 +7,7 @@ network of the best evaluation) and, with ``checkpoint_replay``, ``replay.npz``.
 from __future__ import annotations
 
 import os
-import pickle
-import zipfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -34,18 +33,24 @@ def save(path: str | Path, payload: dict[str, Any]) -> None:
     os.replace(temporary, path)
 
 
-def load(path: str | Path) -> dict[str, Any]:
+def load(path: str | Path, needs: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The checkpoint at ``path``, which must hold every key in ``needs``."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as error:
+        with warnings.catch_warnings():  # a foreign pickle also draws torch's warnings about its protocol
+            warnings.simplefilter("ignore", UserWarning)
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch's unpickler fails on foreign bytes in assorted ways (IndexError, struct.error, ...)
         raise CheckpointError(f"{path}: damaged or not a dqnbot checkpoint ({type(error).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a dqnbot checkpoint")
     if payload.get("version") != VERSION:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} (this dqnbot reads {VERSION})")
+    missing = [key for key in needs if key not in payload]
+    if missing:
+        raise CheckpointError(f"{path}: a dqnbot checkpoint without {', '.join(map(repr, missing))}: not one that this command can use")
     return payload
 
 
@@ -71,7 +76,7 @@ def load_policy(target: str | Path, device: str = "cpu", epsilon: float | None =
     from sim import RoadEnv
 
     path = find(target)
-    payload = load(path)
+    payload = load(path, needs=("config", "network", "step"))
     config = from_dict(TrainConfig, payload["config"])
     policy = TorchPolicy.from_state(config, payload["network"], device, config.evaluation.epsilon if epsilon is None else epsilon)
     return policy, RoadEnv(config.sim), f"{path} (step {payload['step']})", config.evaluation.seed

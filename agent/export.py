@@ -88,7 +88,7 @@ def export(target: str | Path, out: str | Path, samples: int = 1000, seed: int =
     import onnxruntime
 
     path = checkpoint.find(target)
-    payload = checkpoint.load(path)
+    payload = checkpoint.load(path, needs=("config", "network"))
     config = from_dict(TrainConfig, payload["config"])
     spec = model_spec(config, payload)
     network = QNetwork(spec.frame_stack, *spec.frame_shape)

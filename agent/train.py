@@ -145,8 +145,10 @@ def train(
     run_dir = Path(run_dir)
     latest = run_dir / "checkpoint.pt"
     payload = None
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"{run_dir} is a file, not a run folder: choose another --out")
     if resume:
-        payload = checkpoint.load(checkpoint.find(latest))
+        payload = checkpoint.load(checkpoint.find(latest), needs=("config", "step", "dqn", "state", "torch_rng"))
         config = from_dict(TrainConfig, merge(payload["config"], extend or {}))
     elif latest.exists():
         raise RunExists(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")

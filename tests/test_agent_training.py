@@ -14,6 +14,7 @@ import torch
 from agent import checkpoint
 from agent.config import preset
 from agent.train import RunExists, train
+from robot_bridge.errors import UserError
 
 TINY = {
     "total_steps": 480,
@@ -42,6 +43,8 @@ def test_smoke_training_writes_logs_and_checkpoints(tmp_path):
     assert payload["step"] == 480 and set(payload["dqn"]) >= {"online", "target", "best_target", "optimizer"}
     with pytest.raises(RunExists):
         train(preset("fast", TINY), run, device="cpu", show_progress=False)
+    with pytest.raises(UserError, match="is a file, not a run folder"):
+        train(preset("fast", TINY), run / "evals.csv", device="cpu", show_progress=False)
 
 
 def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
@@ -114,6 +117,14 @@ def test_damaged_and_foreign_checkpoints_are_refused(tmp_path):
     (tmp_path / "cut.pt").write_bytes(truncated)
     with pytest.raises(checkpoint.CheckpointError, match="damaged"):
         checkpoint.load(tmp_path / "cut.pt")
+    # Text and random bytes make torch's unpickler fail in other ways (IndexError, struct.error).
+    (tmp_path / "text.pt").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    (tmp_path / "noise.pt").write_bytes(np.random.default_rng(0).integers(0, 256, 1000, dtype=np.uint8).tobytes())
+    for name in ("text.pt", "noise.pt"):
+        with pytest.raises(checkpoint.CheckpointError, match="damaged"):
+            checkpoint.load(tmp_path / name)
+    with pytest.raises(checkpoint.CheckpointError, match="without 'network'"):
+        checkpoint.load(tmp_path / "ok.pt", needs=("step", "network"))
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp file left
 
 
