@@ -88,6 +88,8 @@ def export(target: str | Path, out: str | Path, samples: int = 1000, seed: int =
     import onnxruntime
 
     path = checkpoint.find(target)
+    if path.suffix == ".onnx":
+        raise checkpoint.CheckpointError(f"{path} is an exported model already: export takes a run folder or its checkpoint (.pt)")
     payload = checkpoint.load(path, needs=("config", "network"))
     config = from_dict(TrainConfig, payload["config"])
     spec = model_spec(config, payload)

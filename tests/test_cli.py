@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from agent.cli import main
@@ -30,6 +32,22 @@ def test_bad_values_are_refused_by_name(argv, message, capsys):
         main(argv)
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_files_that_are_not_checkpoints_are_refused_in_one_line(tmp_path, capsys):
+    text = tmp_path / "notes.pt"
+    text.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    model = Path(__file__).parents[1] / "models" / "fast.onnx"
+    cases = [
+        (["eval", str(text)], "damaged or not a dqnbot checkpoint"),
+        (["export", str(model), "-o", str(tmp_path / "again.onnx")], "is an exported model already"),
+        (["train", "--out", str(text), "--steps", "10"], "is a file, not a run folder"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    assert not (tmp_path / "again.onnx").exists()
 
 
 def test_a_config_seed_below_zero_is_refused(tmp_path, capsys):
