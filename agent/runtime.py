@@ -120,7 +120,7 @@ class Runtime:
     # --- parts ----------------------------------------------------------------------------
     def publish(self, linear: float, angular: float) -> None:
         meta = self.sequencer.next()
-        self.publishers.put("cmd_vel", protocol.Command(linear, angular, meta.stamp_ns), meta)
+        self.publishers.put({"cmd_vel": protocol.Command(linear, angular, meta.stamp_ns)}, meta)
 
     def stop_robot(self) -> None:
         self.publish(0.0, 0.0)

@@ -82,7 +82,7 @@ class Bridge:
         self.slew = SlewLimiter(config.drive)
         self.inbox = Inbox()
         self.counters = Counters()
-        self.publishers = Publishers(session, keys, ("camera", "scan", "collision"))
+        self.publishers = Publishers(session, keys, ("scan", "collision", "camera"))  # camera last: a runtime that decides on it has the scan
         self.subscribers = [
             session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
             session.declare_subscriber(keys.estop, self.inbox.subscriber("estop")),
@@ -127,9 +127,8 @@ class Bridge:
         bumped = bool(self.hardware.bumper.is_pressed) if self.hardware.bumper is not None else False
         collided = bumped or bool((ranges <= self.config.safety.collision_distance_m).any())
         meta = self.sequencer.next(stamp)
-        self.publishers.put("camera", protocol.CameraFrame(image, stamp), meta)
-        self.publishers.put("scan", protocol.Scan(ranges, self.config.ranges.min_m, self.config.ranges.max_m, stamp), meta)
-        self.publishers.put("collision", protocol.Flag(collided), meta)
+        scan = protocol.Scan(ranges, self.config.ranges.min_m, self.config.ranges.max_m, stamp)
+        self.publishers.put({"scan": scan, "collision": protocol.Flag(collided), "camera": protocol.CameraFrame(image, stamp)}, meta)
         self.steps += 1
 
     def run(self, max_steps: int | None = None, should_stop=lambda: False) -> None:

@@ -110,26 +110,37 @@ class Counters:
 
 
 class Publishers:
-    """One declared publisher per topic, each with its CDR encoding. Samples are sent at once
-    (zenoh's express mode), not held back to be batched, and never dropped under congestion:
-    lockstep needs every one of them."""
+    """One declared publisher per topic, each with its CDR encoding, that publish one step's
+    messages together, in the order of ``topics``. zenoh holds each message back to batch it
+    with the next, except the last topic's, which is sent at once (express) and takes the batch
+    with it: a step leaves in one write and reaches a subscriber in one read. Five separate writes
+    on loopback cost a lockstep round trip about 0.3 ms more (docs/benchmarks.md). Samples are
+    never dropped under congestion: lockstep needs every one of them."""
 
     def __init__(self, session, keys: Keys, topics: tuple[str, ...]):
         import zenoh
 
+        self.topics = topics
         self.publishers = {
             topic: session.declare_publisher(
                 getattr(keys, topic), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[topic])),
-                express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+                express=topic == topics[-1], congestion_control=zenoh.CongestionControl.BLOCK,
             )
             for topic in topics
-        }
+        }  # fmt: skip
 
-    def put(self, topic: str, message: object, meta: Meta) -> int:
-        """Publish ``message`` with ``meta`` as its attachment; returns the payload's size."""
-        payload, _ = protocol.encode(message)
-        self.publishers[topic].put(payload, attachment=meta.attachment())
-        return len(payload)
+    def put(self, messages: dict[str, object], meta: Meta) -> int:
+        """Publish one message per topic, all with ``meta`` as their attachment; returns their size in bytes.
+
+        Every topic must have its message: one left out would wait in zenoh's batch for the next step."""
+        if messages.keys() != set(self.topics):
+            raise ValueError(f"one message per topic of {self.topics}, got {tuple(messages)}")
+        attachment, size = meta.attachment(), 0
+        for topic in self.topics:
+            payload, _ = protocol.encode(messages[topic])
+            self.publishers[topic].put(payload, attachment=attachment)
+            size += len(payload)
+        return size
 
     def undeclare(self) -> None:
         for publisher in self.publishers.values():

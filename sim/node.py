@@ -21,7 +21,7 @@ from robot_bridge.safety import CommandGate
 from sim.config import SimConfig
 from sim.env import RoadEnv
 
-SENSOR_TOPICS = ("camera", "scan", "collision", "odom", "progress")
+SENSOR_TOPICS = ("scan", "collision", "odom", "progress", "camera")  # the order they go out in: camera last (Publishers)
 
 
 @dataclass
@@ -64,10 +64,6 @@ class SimNode:
             "odom": protocol.Odometry(x, y, heading, *self._twist(), stamp),
             "progress": protocol.Number(progress_delta),
         }
-
-    def _publish(self, messages: dict, meta: Meta) -> None:
-        for topic, message in messages.items():
-            self._bytes_out += self.publishers.put(topic, message, meta)
 
     def _reply_reset(self, item) -> None:
         seed = None
@@ -122,7 +118,7 @@ class SimNode:
     def _step(self, meta: Meta) -> None:
         self._observation, _, collided, truncated, info = self.env.step_twist(*self._twist())
         self.stats.steps += 1  # before the reply, so that whoever has the reply also sees the count
-        self._publish(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
+        self._bytes_out += self.publishers.put(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
         if (collided or truncated) and not self.lockstep:  # like a robot put back on the road
             self._observation, _ = self.env.reset()
 

@@ -120,7 +120,7 @@ class ZenohRoadEnv(gym.Env):
             raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
         linear, angular = self.actions[int(action)]
         meta = self.sequencer.next()
-        self.publishers.put("cmd_vel", protocol.Command(float(linear), float(angular), meta.stamp_ns), meta)
+        self.publishers.put({"cmd_vel": protocol.Command(float(linear), float(angular), meta.stamp_ns)}, meta)
         messages = self._await(meta.seq)
         collided = messages["collision"].value
         delta = messages["progress"].value

@@ -151,6 +151,39 @@ def test_out_of_order_commands_are_dropped_and_counted(endpoint, node_in_thread)
     env.close()
 
 
+def test_a_steps_sensors_go_out_together_camera_last(endpoint, node_in_thread):
+    """One write per step (robot_bridge.node.Publishers): the sensors in their declared order, so
+    a runtime that decides when the camera arrives already has that step's scan."""
+    from robot_bridge.node import Inbox, Publishers
+
+    keys = protocol.Keys()
+    sensors = {keys.scan: "scan", keys.collision: "collision", keys.odom: "odom", keys.progress: "progress", keys.camera: "camera"}
+    inbox = Inbox()
+    env = _connect_env(endpoint)
+    with open_session(SessionOptions(connect=(endpoint,))) as listener:
+        subscriber = listener.declare_subscriber(keys.all, inbox.subscriber(None))
+        _reset_when_up(env, seed=2)
+        for _ in range(200):  # until the node routes to the listener too
+            env.step(0)
+            if inbox.get(timeout=0.01) is not None:
+                break
+        while inbox.get(timeout=0.1) is not None:
+            pass
+        first = env.sequencer.seq + 1
+        for step in range(20):
+            env.step(step % 4)
+        arrivals: dict[int, list[str]] = {}
+        while (item := inbox.get(timeout=1.0)) is not None:
+            if item.topic in sensors:
+                arrivals.setdefault(protocol.unpack_meta(item.attachment).seq, []).append(sensors[item.topic])
+        subscriber.undeclare()
+        with pytest.raises(ValueError, match="one message per topic"):
+            Publishers(listener, keys, ("scan", "camera")).put({"camera": protocol.Flag(True)}, protocol.Meta(1, 0))
+    env.close()
+    assert sorted(arrivals) == list(range(first, first + 20))
+    assert all(topics == ["scan", "collision", "odom", "progress", "camera"] for topics in arrivals.values()), arrivals
+
+
 def test_the_inbox_hands_over_every_sample_in_order_from_several_threads():
     """Two writers with pauses, so that the reader often waits: each sample arrives, in order,
     and a wait ends when a sample comes, not at its timeout (a lost wake-up)."""
