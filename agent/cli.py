@@ -14,6 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
+from robot_bridge.cpus import pin_process
 from robot_bridge.errors import UserError
 
 
@@ -632,6 +633,8 @@ def main(argv: list[str] | None = None) -> int:
     except (AttributeError, ValueError):  # no SIGUSR1 (Windows), or stderr is not a file (called from Python)
         pass
     try:
+        if getattr(args, "cpus", None):
+            pin_process(args.cpus)
         args.func(args)
     except UserError as error:
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)

@@ -1,14 +1,17 @@
 """Lockstep over zenoh on loopback: steps/s, and p50/p99 of one command-to-sensors round trip.
 
 A ``dqnbot sim`` node in its own process; this process drives it with the over-zenoh env,
-first on zenoh's default transport, then on its low-latency one (``--low-latency``, in
-``low_latency``). Prints one JSON line, with the size of each message on the wire.
+on zenoh's default transport and on its low-latency one (``--low-latency``, in
+``low_latency``), first with both processes free to run on any CPU, then with both pinned to
+one shared core (``--cpus``, in ``one_core`` and ``one_core_low_latency``). Prints one JSON
+line, with the size of each message on the wire.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -21,8 +24,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 from machine import describe  # noqa: E402
 
 
-def lockstep(steps: int, low_latency: bool) -> tuple[dict, dict]:
-    """Drive a ``dqnbot sim`` node in its own process for ``steps`` lockstep steps."""
+def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dict, dict]:
+    """Drive a ``dqnbot sim`` node in its own process for ``steps`` lockstep steps; with ``cpu``,
+    both processes run on that CPU only."""
+    from robot_bridge.cpus import pin_process
     from robot_bridge.session import SessionOptions
     from sim.remote_env import RobotNotResponding, ZenohRoadEnv
 
@@ -30,8 +35,12 @@ def lockstep(steps: int, low_latency: bool) -> tuple[dict, dict]:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
-    transport = ["--low-latency"] if low_latency else []
-    node = subprocess.Popen([sys.executable, "-m", "agent.cli", "sim", "--listen", endpoint, "--status-every", "0", *transport])
+    flags = ["--low-latency"] if low_latency else []
+    all_cpus = frozenset(os.sched_getaffinity(0))
+    if cpu is not None:
+        flags += ["--cpus", str(cpu)]
+        pin_process(frozenset({cpu}))
+    node = subprocess.Popen([sys.executable, "-m", "agent.cli", "sim", "--listen", endpoint, "--status-every", "0", *flags])
     try:
         env = ZenohRoadEnv(SessionOptions(connect=(endpoint,), low_latency=low_latency))
         deadline = time.monotonic() + 30
@@ -57,6 +66,7 @@ def lockstep(steps: int, low_latency: bool) -> tuple[dict, dict]:
     finally:
         node.terminate()
         node.wait(10)
+        pin_process(all_cpus)
     figures = {
         "lockstep_steps_per_s": round(steps / seconds, 1),
         "round_trip_ms_p50": round(1000 * float(np.percentile(round_trips, 50)), 3),
@@ -74,6 +84,9 @@ def main() -> None:
 
     default, observation = lockstep(args.steps, low_latency=False)
     low_latency, _ = lockstep(args.steps, low_latency=True)
+    cpu = min(os.sched_getaffinity(0))
+    one_core, _ = lockstep(args.steps, low_latency=False, cpu=cpu)
+    one_core_low_latency, _ = lockstep(args.steps, low_latency=True, cpu=cpu)
     sizes = {
         "camera": len(protocol.encode(protocol.CameraFrame(observation["camera"]))[0]),
         "scan": len(protocol.encode(protocol.Scan(observation["range"]))[0]),
@@ -84,7 +97,7 @@ def main() -> None:
     }
     print(json.dumps({
         "bench": "zenoh_loop", **describe(), "steps": args.steps, **default, "low_latency": low_latency,
-        "message_bytes": sizes, "bytes_per_step": sum(sizes.values()),
+        "one_core": one_core, "one_core_low_latency": one_core_low_latency, "message_bytes": sizes, "bytes_per_step": sum(sizes.values()),
     }))  # fmt: skip
 
 

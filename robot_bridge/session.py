@@ -19,6 +19,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from robot_bridge.cpus import parse_cpus
 from robot_bridge.errors import UserError
 from robot_bridge.protocol import DEFAULT_NAMESPACE, CameraFrame, Keys
 
@@ -76,6 +77,18 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--low-latency", action="store_true",
                        help=f"zenoh's low-latency transport: lower latency, no QoS priorities, samples up to {LOW_LATENCY_MAX_BYTES:,} bytes; "
                             "peers without it fall back to the normal transport")  # fmt: skip
+    parser.add_argument_group("process").add_argument(
+        "--cpus", type=_cpus, metavar="LIST",
+        help="run this process on these CPUs only, e.g. 0 or 0-1; a lockstep sim and the process driving it are fastest "
+             "on one shared core (docs/benchmarks.md)",
+    )  # fmt: skip
+
+
+def _cpus(text: str) -> frozenset[int]:
+    try:
+        return parse_cpus(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def zenoh_config(options: SessionOptions):
