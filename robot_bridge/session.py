@@ -2,7 +2,8 @@
 
 ``--namespace``, ``--listen``, ``--connect``, ``--zenoh-config FILE`` (TLS, authentication,
 access control: any zenoh JSON5 config), ``--multicast`` (scouting is off unless asked,
-so nodes find each other only through the endpoints given) and ``--low-latency``.
+so nodes find each other only through the endpoints given) and ``--low-latency``; beside them,
+``--cpus`` (``robot_bridge.cpus``), which every node takes too.
 
 ``--low-latency`` turns on zenoh's low-latency unicast transport: each sample is written to
 the socket by the thread that puts it, without the batching pipeline and QoS queues. A peer

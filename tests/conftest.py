@@ -49,3 +49,17 @@ def stop_process(process: subprocess.Popen, timeout: float = 20.0) -> None:
         process.kill()
         output = process.communicate()[0] if process.stdout else ""
         pytest.fail(f"{process.args[3:5]} did not exit within {timeout} s of SIGTERM:\n{output[-6000:]}")
+
+
+def node_alive(endpoint: str, name: str = "sim", timeout: float = 10.0) -> bool:
+    """Whether the node ``name`` announces its liveliness token on ``endpoint`` within ``timeout``."""
+    from robot_bridge.protocol import Keys
+    from robot_bridge.session import SessionOptions, open_session
+
+    keys = Keys()
+    with open_session(SessionOptions(connect=(endpoint,))) as session:
+
+        def alive():
+            return [str(reply.ok.key_expr) for reply in session.liveliness().get(keys.alive("*"), timeout=1.0) if reply.ok]
+
+        return wait_until(lambda: keys.alive(name) in alive(), timeout=timeout)

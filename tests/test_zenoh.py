@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import dqnbot_process, free_port, stop_process, wait_until
+from conftest import dqnbot_process, free_port, node_alive, stop_process, wait_until
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
 from sim import RoadEnv, SimConfig
@@ -284,18 +284,8 @@ def test_a_killed_node_raises_one_clear_error_and_a_restarted_one_is_picked_up(e
         env.close()
 
 
-def _node_alive(endpoint, name="sim", timeout=10.0) -> bool:
-    """Whether the node ``name`` announces its liveliness token on ``endpoint`` within ``timeout``."""
-    keys = protocol.Keys()
-    with open_session(SessionOptions(connect=(endpoint,))) as session:
-        def alive():
-            return [str(reply.ok.key_expr) for reply in session.liveliness().get(keys.alive("*"), timeout=1.0) if reply.ok]
-
-        return wait_until(lambda: keys.alive(name) in alive(), timeout=timeout)
-
-
 def test_nodes_announce_themselves_with_liveliness_tokens(endpoint, node_in_thread):
-    assert _node_alive(endpoint)
+    assert node_alive(endpoint)
 
 
 def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
@@ -384,7 +374,7 @@ def test_training_through_a_sim_node_over_zenoh(endpoint, tmp_path):
     config.write_text("[dqn]\nbuffer_size = 1000\nlearning_starts = 64\nupdates_per_step = 1.0\n[evaluation]\ninterval = 40\nsteps = 30\n")
     node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
     try:
-        assert _node_alive(endpoint, timeout=30)
+        assert node_alive(endpoint, timeout=30)
         trainer = dqnbot_process("train", "--env", "zenoh", "--connect", endpoint, "--preset", "fast", "--steps", "200",
                                  "--config", str(config), "--out", str(tmp_path / "run"), "--quiet", "--device", "cpu")  # fmt: skip
         output, _ = trainer.communicate(timeout=120)
