@@ -79,9 +79,16 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
     from agent.config import preset
 
     preset("paper", BUDGETS[budget])  # validate before starting anything
-    config_file = out / f"budget-{budget}.toml"
-    config_file.write_text(_toml(BUDGETS[budget]))
     runs = run_specs(out, seeds)
+    config_file = out / f"budget-{budget}.toml"
+    for other in sorted(out.glob("budget-*.toml")):
+        if other.name == config_file.name:
+            continue
+        if any((run.folder / "checkpoint.pt").exists() for run in run_specs(out)):
+            name = other.stem.removeprefix("budget-")
+            raise UserError(f"{out} holds runs of the {name} budget: --budget {name} continues them; choose another --out for {budget}")
+        other.unlink()  # its runs are gone
+    config_file.write_text(_toml(BUDGETS[budget]))
     pending = [r for r in runs if not progress_of(r).get("done")]
     skipped = len(runs) - len(pending)
     threads = max(1, (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) // jobs)

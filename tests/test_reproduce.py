@@ -37,6 +37,10 @@ def test_smoke_reproduction_plots_and_resume(tmp_path):
     mtimes = {r.folder: (r.folder / "checkpoint.pt").stat().st_mtime_ns for r in runs}
     _run("reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out), "--quiet")  # all finished: nothing reruns
     assert all((r.folder / "checkpoint.pt").stat().st_mtime_ns == mtimes[r.folder] for r in runs)
+    other_budget = dqnbot_process("reproduce", "--budget", "short", "--out", str(out), "--quiet")  # not smoke's runs, extended
+    output, _ = other_budget.communicate(timeout=120)
+    assert other_budget.returncode == 2 and "holds runs of the smoke budget: --budget smoke continues them" in output, output
+    assert all((r.folder / "checkpoint.pt").stat().st_mtime_ns == mtimes[r.folder] for r in runs)
 
     output = _run("plot", str(out), "-o", str(tmp_path / "figure6.png"))
     assert "original: 5 seeds" in output and "best-target: 5 seeds" in output
