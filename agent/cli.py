@@ -14,7 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
-from robot_bridge.cpus import pin_process
+from robot_bridge.scheduling import batch_scheduling, pin_process
 from robot_bridge.errors import UserError
 
 
@@ -635,6 +635,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "cpus", None):
             pin_process(args.cpus)
+        if getattr(args, "batch_scheduling", False):
+            batch_scheduling()
         args.func(args)
     except UserError as error:
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)

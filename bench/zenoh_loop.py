@@ -2,9 +2,9 @@
 
 A ``dqnbot sim`` node in its own process; this process drives it with the over-zenoh env,
 on zenoh's default transport and on its low-latency one (``--low-latency``, in
-``low_latency``), first with both processes free to run on any CPU, then with both pinned to
-one shared core (``--cpus``, in ``one_core`` and ``one_core_low_latency``). Prints one JSON
-line, with the size of each message on the wire.
+``low_latency``), first with both processes free to run on any CPU, then with both on one
+shared core under SCHED_BATCH (``--cpus`` and ``--batch-scheduling``, in ``one_core`` and
+``one_core_low_latency``). Prints one JSON line, with the size of each message on the wire.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from machine import describe  # noqa: E402
 
 def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dict, dict]:
     """Drive a ``dqnbot sim`` node in its own process for ``steps`` lockstep steps; with ``cpu``,
-    both processes run on that CPU only."""
-    from robot_bridge.cpus import pin_process
+    both processes run on that CPU only, under SCHED_BATCH."""
+    from robot_bridge.scheduling import batch_scheduling, pin_process
     from robot_bridge.session import SessionOptions
     from sim.remote_env import RobotNotResponding, ZenohRoadEnv
 
@@ -38,8 +38,9 @@ def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dic
     flags = ["--low-latency"] if low_latency else []
     all_cpus = frozenset(os.sched_getaffinity(0))
     if cpu is not None:
-        flags += ["--cpus", str(cpu)]
+        flags += ["--cpus", str(cpu), "--batch-scheduling"]
         pin_process(frozenset({cpu}))
+        batch_scheduling()
     node = subprocess.Popen([sys.executable, "-m", "agent.cli", "sim", "--listen", endpoint, "--status-every", "0", *flags])
     try:
         env = ZenohRoadEnv(SessionOptions(connect=(endpoint,), low_latency=low_latency))
@@ -66,7 +67,9 @@ def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dic
     finally:
         node.terminate()
         node.wait(10)
-        pin_process(all_cpus)
+        if cpu is not None:
+            pin_process(all_cpus)
+            batch_scheduling(False)
     figures = {
         "lockstep_steps_per_s": round(steps / seconds, 1),
         "round_trip_ms_p50": round(1000 * float(np.percentile(round_trips, 50)), 3),

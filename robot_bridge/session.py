@@ -3,7 +3,7 @@
 ``--namespace``, ``--listen``, ``--connect``, ``--zenoh-config FILE`` (TLS, authentication,
 access control: any zenoh JSON5 config), ``--multicast`` (scouting is off unless asked,
 so nodes find each other only through the endpoints given) and ``--low-latency``; beside them,
-``--cpus`` (``robot_bridge.cpus``), which every node takes too.
+``--cpus`` and ``--batch-scheduling`` (``robot_bridge.scheduling``), which every node takes too.
 
 ``--low-latency`` turns on zenoh's low-latency unicast transport: each sample is written to
 the socket by the thread that puts it, without the batching pipeline and QoS queues. A peer
@@ -20,7 +20,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from robot_bridge.cpus import parse_cpus
+from robot_bridge.scheduling import parse_cpus
 from robot_bridge.errors import UserError
 from robot_bridge.protocol import DEFAULT_NAMESPACE, CameraFrame, Keys
 
@@ -78,11 +78,14 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--low-latency", action="store_true",
                        help=f"zenoh's low-latency transport: lower latency, no QoS priorities, samples up to {LOW_LATENCY_MAX_BYTES:,} bytes; "
                             "peers without it fall back to the normal transport")  # fmt: skip
-    parser.add_argument_group("process").add_argument(
-        "--cpus", type=_cpus, metavar="LIST",
-        help="run this process on these CPUs only, e.g. 0 or 0-1; a lockstep sim and the process driving it are fastest "
-             "on one shared core (docs/benchmarks.md)",
-    )  # fmt: skip
+    process = parser.add_argument_group("process")
+    process.add_argument("--cpus", type=_cpus, metavar="LIST",
+                         help="run this process on these CPUs only, e.g. 0 or 0-1; a lockstep sim and the process driving it "
+                              "are fastest on one shared core (docs/protocol.md)")  # fmt: skip
+    process.add_argument("--batch-scheduling", action="store_true",
+                         help="Linux's SCHED_BATCH: this process's threads, once woken, wait for the running thread to block "
+                              "instead of preempting it; for lockstep on one core (the driving process so too), not for a robot "
+                              "in real time")  # fmt: skip
 
 
 def _cpus(text: str) -> frozenset[int]:

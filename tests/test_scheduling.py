@@ -1,4 +1,4 @@
-"""``--cpus``: a node pinned to CPUs, all of its threads, those it started before and after."""
+"""``--cpus`` and ``--batch-scheduling``: every thread of a node, those it started before and after."""
 
 import os
 import subprocess
@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from conftest import ROOT, dqnbot_process, node_alive, stop_process
-from robot_bridge.cpus import parse_cpus
+from robot_bridge.scheduling import parse_cpus
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux-only")
 
@@ -21,42 +21,46 @@ def test_cpu_lists_are_parsed_and_malformed_ones_refused():
             parse_cpus(text)
 
 
-def _affinities(pid: int) -> list[set[int]]:
-    """The CPUs allowed to each thread of process ``pid``."""
-    masks = []
+def _threads(pid: int) -> list[tuple[set[int], int]]:
+    """The CPUs allowed to each thread of process ``pid``, and its scheduling policy."""
+    threads = []
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            masks.append(os.sched_getaffinity(int(tid)))
+            threads.append((os.sched_getaffinity(int(tid)), os.sched_getscheduler(int(tid))))
         except ProcessLookupError:
             pass
-    return masks
+    return threads
 
 
-def test_every_thread_of_the_process_is_pinned():
+def test_every_thread_of_the_process_is_pinned_and_batch_scheduled():
     code = """
 import os, threading, time
-from robot_bridge.cpus import pin_process
+from robot_bridge.scheduling import batch_scheduling, pin_process
 started = threading.Event()
 before = threading.Thread(target=lambda: (started.set(), time.sleep(5)), daemon=True)
 before.start()
 started.wait()
 pin_process(frozenset({0}))
+batch_scheduling()
 after = threading.Thread(target=lambda: time.sleep(5), daemon=True)
 after.start()
-print(sorted({frozenset(os.sched_getaffinity(int(t))) == {0} for t in os.listdir("/proc/self/task")}), len(os.listdir("/proc/self/task")))
+tids = [int(t) for t in os.listdir("/proc/self/task")]
+print(len(tids), all(os.sched_getaffinity(t) == {0} for t in tids), all(os.sched_getscheduler(t) == os.SCHED_BATCH for t in tids))
+batch_scheduling(False)
+print(all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in tids))
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert result.returncode == 0, result.stderr
-    pinned, threads = result.stdout.split(" ", 1)
-    assert pinned == "[True]" and int(threads) >= 3, result.stdout
+    threads, pinned, batch, restored = result.stdout.split()
+    assert int(threads) >= 3 and (pinned, batch, restored) == ("True", "True", "True"), result.stdout
 
 
-def test_a_sim_node_started_with_cpus_runs_there_only(endpoint):
-    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0", "--cpus", "0")
+def test_a_sim_node_started_with_cpus_and_batch_scheduling_runs_so(endpoint):
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0", "--cpus", "0", "--batch-scheduling")
     try:
         assert node_alive(endpoint, timeout=30)  # its zenoh session, and the threads it started, are up
-        masks = _affinities(node.pid)
-        assert masks and all(mask == {0} for mask in masks), masks
+        threads = _threads(node.pid)
+        assert threads and all(cpus == {0} and policy == os.SCHED_BATCH for cpus, policy in threads), threads
     finally:
         stop_process(node)
 

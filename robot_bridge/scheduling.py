@@ -1,12 +1,18 @@
-"""Pinning a process to CPUs: ``--cpus`` on every command that talks zenoh.
+"""Where and how the kernel runs a node's threads: ``--cpus`` and ``--batch-scheduling``.
 
 A lockstep loop is a chain of hand-overs between threads: the driver's command wakes the
 node's receive thread, which wakes the node's loop, whose sensors wake the driver's receive
 thread, and so on. Where an idle CPU halts (a VM's vCPU does), each hand-over to a thread on
 the other, idle CPU waits for that CPU to wake, and the first few hundred microseconds after a
 wake-up run slowly (``bench/cpu_wakeup.py``). A simulator node and the process that drives it,
-pinned to the same one core, hand over without waking another CPU: ``bench/zenoh_loop.py``
-measures both ways.
+pinned to the same one core (``--cpus``), hand over without waking another CPU.
+
+On one core, a thread that wakes another is by default preempted by it at once, and runs again
+only to finish what it was doing before it blocks: two switches where one would do. Under
+Linux's ``SCHED_BATCH`` policy (``--batch-scheduling``) a woken thread waits until the running
+one blocks. That suits a lockstep loop, where every thread blocks right after handing over,
+and not a robot in real time, whose commands should preempt whatever runs.
+``bench/zenoh_loop.py`` measures lockstep both ways.
 """
 
 from __future__ import annotations
@@ -30,6 +36,11 @@ def parse_cpus(text: str) -> frozenset[int]:
     return frozenset(cpus)
 
 
+def _threads() -> list[int]:
+    """This process's threads: those already running (numpy's, zenoh's) as well as this one."""
+    return [int(thread_id) for thread_id in os.listdir("/proc/self/task")]
+
+
 def pin_process(cpus: frozenset[int]) -> None:
     """Run every thread of this process, and every thread it starts later, on ``cpus`` only."""
     if not hasattr(os, "sched_setaffinity"):
@@ -38,10 +49,23 @@ def pin_process(cpus: frozenset[int]) -> None:
     if not cpus <= present:
         missing = ", ".join(map(str, sorted(cpus - present)))
         raise UserError(f"--cpus: this machine has no CPU {missing} (it has 0-{max(present)})")
-    for thread_id in os.listdir("/proc/self/task"):  # threads already running (numpy's, zenoh's) as well as this one
+    for thread_id in _threads():
         try:
-            os.sched_setaffinity(int(thread_id), cpus)
+            os.sched_setaffinity(thread_id, cpus)
         except ProcessLookupError:  # the thread ended meanwhile
             pass
         except OSError as error:  # none of them in this process's cpuset
             raise UserError(f"--cpus: cannot run on CPU {', '.join(map(str, sorted(cpus)))} ({error.strerror})") from None
+
+
+def batch_scheduling(enabled: bool = True) -> None:
+    """Put every thread of this process, and every thread it starts later, under ``SCHED_BATCH``
+    (or back under the default policy): woken threads no longer preempt the running one."""
+    if not hasattr(os, "SCHED_BATCH"):
+        raise UserError("--batch-scheduling needs Linux (this system has no SCHED_BATCH)")
+    policy = os.SCHED_BATCH if enabled else os.SCHED_OTHER
+    for thread_id in _threads():
+        try:
+            os.sched_setscheduler(thread_id, policy, os.sched_param(0))
+        except ProcessLookupError:
+            pass
