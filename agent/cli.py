@@ -14,8 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
-from robot_bridge.scheduling import batch_scheduling, pin_process
 from robot_bridge.errors import UserError
+from robot_bridge.scheduling import batch_scheduling, pin_process
 
 
 # argparse types: a bad number is refused by argparse itself, with the flag's name and usage.

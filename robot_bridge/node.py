@@ -114,7 +114,7 @@ class Publishers:
     messages together, in the order of ``topics``. zenoh holds each message back to batch it
     with the next, except the last topic's, which is sent at once (express) and takes the batch
     with it: a step leaves in one write and reaches a subscriber in one read. Five separate writes
-    on loopback cost a lockstep round trip about 0.3 ms more (docs/benchmarks.md). Samples are
+    on loopback cost a lockstep round trip about 0.25 ms more (docs/benchmarks.md). Samples are
     never dropped under congestion: lockstep needs every one of them."""
 
     def __init__(self, session, keys: Keys, topics: tuple[str, ...]):

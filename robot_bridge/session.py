@@ -20,9 +20,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from robot_bridge.scheduling import parse_cpus
 from robot_bridge.errors import UserError
 from robot_bridge.protocol import DEFAULT_NAMESPACE, CameraFrame, Keys
+from robot_bridge.scheduling import parse_cpus
 
 # zenoh batches are at most 65,535 bytes; leave room for the message and batch headers.
 LOW_LATENCY_MAX_BYTES = 65_000
