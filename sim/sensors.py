@@ -34,8 +34,7 @@ class RangeSensors:
         before = np.maximum(first - 1, 0)
         rows = np.arange(len(values))
         v0, v1 = values[rows, before], values[rows, first]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fraction = np.where(first > 0, v0 / (v0 - v1), 0.0)
+        fraction = np.divide(v0, v0 - v1, out=np.zeros_like(v0), where=first > 0)  # 0/0 where the first sample is a wall
         hit = self.t[before] + fraction * self.step_m
         ranges = np.where(inside.any(axis=1) & (hit <= self.config.max_m), hit, np.inf)
         return np.maximum(ranges.reshape(len(poses), -1), self.config.min_m)

@@ -107,7 +107,10 @@ class Track:
         k = 1.0 / self.resolution
         x, y, heading = poses.T
         c, s = np.cos(heading) * k, np.sin(heading) * k
-        return np.stack([c, -s, x * k - 0.5, s, c, y * k - 0.5], axis=1).astype(np.float32).reshape(-1, 2, 3)
+        affines = np.empty((len(poses), 2, 3), np.float32)
+        affines[:, 0, 0], affines[:, 0, 1], affines[:, 0, 2] = c, -s, x * k - 0.5
+        affines[:, 1, 0], affines[:, 1, 1], affines[:, 1, 2] = s, c, y * k - 0.5
+        return affines
 
     def _pixels(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Robot-frame points (rows, cols, 2) for each pose (N, 3), as map pixels (N*rows, cols, 2)."""
@@ -150,10 +153,17 @@ class Track:
             d2 = (self.centerline[None, :, 0] - x[:, None]) ** 2 + (self.centerline[None, :, 1] - y[:, None]) ** 2
             return np.argmin(d2, axis=1)
         m = len(self.centerline)
-        candidates = (around[:, None] + np.arange(-window, window + 1)) % m
+        candidates = (around[:, None] + _offsets(window)) % m
         points = self.centerline[candidates]
         d2 = (points[..., 0] - x[:, None]) ** 2 + (points[..., 1] - y[:, None]) ** 2
         return candidates[np.arange(len(x)), np.argmin(d2, axis=1)]
+
+
+@lru_cache(maxsize=4)
+def _offsets(window: int) -> np.ndarray:
+    offsets = np.arange(-window, window + 1)
+    offsets.setflags(write=False)
+    return offsets
 
 
 def _centred(points: np.ndarray, arena: float) -> np.ndarray:
