@@ -82,7 +82,7 @@ class Bridge:
         self.slew = SlewLimiter(config.drive)
         self.inbox = Inbox()
         self.counters = Counters()
-        self.publishers = Publishers(session, keys, ("scan", "collision", "camera"))  # camera last: a runtime that decides on it has the scan
+        self.publishers = Publishers(session, keys, ("camera", "scan", "collision"))
         self.subscribers = [
             session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
             session.declare_subscriber(keys.estop, self.inbox.subscriber("estop")),
@@ -128,7 +128,7 @@ class Bridge:
         collided = bumped or bool((ranges <= self.config.safety.collision_distance_m).any())
         meta = self.sequencer.next(stamp)
         scan = protocol.Scan(ranges, self.config.ranges.min_m, self.config.ranges.max_m, stamp)
-        self.publishers.put({"scan": scan, "collision": protocol.Flag(collided), "camera": protocol.CameraFrame(image, stamp)}, meta)
+        self.publishers.put({"camera": protocol.CameraFrame(image, stamp), "scan": scan, "collision": protocol.Flag(collided)}, meta)
         self.steps += 1
 
     def run(self, max_steps: int | None = None, should_stop=lambda: False) -> None:

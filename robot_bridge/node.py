@@ -111,11 +111,12 @@ class Counters:
 
 class Publishers:
     """One declared publisher per topic, each with its CDR encoding, that publish one step's
-    messages together, in the order of ``topics``. zenoh holds each message back to batch it
-    with the next, except the last topic's, which is sent at once (express) and takes the batch
-    with it: a step leaves in one write and reaches a subscriber in one read. Five separate writes
-    on loopback cost a lockstep round trip about 0.25 ms more (docs/benchmarks.md). Samples are
-    never dropped under congestion: lockstep needs every one of them."""
+    messages together, in the order of ``topics``. The first goes out at once (zenoh's express
+    mode), so that a subscriber acting on it (the runtime, on the camera) starts at once; zenoh
+    holds each of the others back to batch it with the next, up to the last, which is express
+    again and takes the batch with it. A step leaves in at most two writes: five separate ones
+    cost a lockstep round trip on loopback about 0.25 ms more (docs/benchmarks.md). Samples
+    are never dropped under congestion: lockstep needs every one of them."""
 
     def __init__(self, session, keys: Keys, topics: tuple[str, ...]):
         import zenoh
@@ -124,7 +125,7 @@ class Publishers:
         self.publishers = {
             topic: session.declare_publisher(
                 getattr(keys, topic), encoding=zenoh.Encoding(protocol.encoding_for(protocol.TOPIC_TYPES[topic])),
-                express=topic == topics[-1], congestion_control=zenoh.CongestionControl.BLOCK,
+                express=topic in (topics[0], topics[-1]), congestion_control=zenoh.CongestionControl.BLOCK,
             )
             for topic in topics
         }  # fmt: skip
@@ -132,7 +133,7 @@ class Publishers:
     def put(self, messages: dict[str, object], meta: Meta) -> int:
         """Publish one message per topic, all with ``meta`` as their attachment; returns their size in bytes.
 
-        Every topic must have its message: one left out would wait in zenoh's batch for the next step."""
+        Every topic must have its message: one left out could leave the others waiting in zenoh's batch."""
         if messages.keys() != set(self.topics):
             raise ValueError(f"one message per topic of {self.topics}, got {tuple(messages)}")
         attachment, size = meta.attachment(), 0

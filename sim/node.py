@@ -21,7 +21,7 @@ from robot_bridge.safety import CommandGate
 from sim.config import SimConfig
 from sim.env import RoadEnv
 
-SENSOR_TOPICS = ("scan", "collision", "odom", "progress", "camera")  # the order they go out in: camera last (Publishers)
+SENSOR_TOPICS = ("camera", "scan", "collision", "odom", "progress")  # the order they go out in (Publishers)
 
 
 @dataclass

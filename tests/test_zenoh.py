@@ -151,9 +151,9 @@ def test_out_of_order_commands_are_dropped_and_counted(endpoint, node_in_thread)
     env.close()
 
 
-def test_a_steps_sensors_go_out_together_camera_last(endpoint, node_in_thread):
-    """One write per step (robot_bridge.node.Publishers): the sensors in their declared order, so
-    a runtime that decides when the camera arrives already has that step's scan."""
+def test_a_steps_sensors_go_out_in_order_camera_first(endpoint, node_in_thread):
+    """A step's sensors in their declared order (robot_bridge.node.Publishers): the camera first,
+    on its own, for a runtime that decides on it, then the rest in one batch."""
     from robot_bridge.node import Inbox, Publishers
 
     keys = protocol.Keys()
@@ -181,7 +181,7 @@ def test_a_steps_sensors_go_out_together_camera_last(endpoint, node_in_thread):
             Publishers(listener, keys, ("scan", "camera")).put({"camera": protocol.Flag(True)}, protocol.Meta(1, 0))
     env.close()
     assert sorted(arrivals) == list(range(first, first + 20))
-    assert all(topics == ["scan", "collision", "odom", "progress", "camera"] for topics in arrivals.values()), arrivals
+    assert all(topics == ["camera", "scan", "collision", "odom", "progress"] for topics in arrivals.values()), arrivals
 
 
 def test_the_inbox_hands_over_every_sample_in_order_from_several_threads():
