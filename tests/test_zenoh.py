@@ -300,7 +300,10 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
         _reset_when_up(env, seed=2)
         with open_session(SessionOptions(connect=(endpoint,))) as session:
             recorder = Recorder(session, protocol.Keys(), tmp_path / "run.mcap")
-            time.sleep(0.5)
+            # The node takes this session's messages in order: once it answers a query sent after
+            # the recorder's subscription, it routes to the recorder. (The same seed: the same start.)
+            replies = session.get(protocol.Keys().reset, payload=b'{"seed": 2}', timeout=5.0)
+            assert any(reply.ok is not None for reply in replies)
             frames = []
             for _ in range(20):
                 observation, *_ = env.step(0)
