@@ -81,12 +81,11 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
     preset("paper", BUDGETS[budget])  # validate before starting anything
     runs = run_specs(out, seeds)
     config_file = out / f"budget-{budget}.toml"
-    for other in sorted(out.glob("budget-*.toml")):
-        if other.name == config_file.name:
-            continue
-        if any((run.folder / "checkpoint.pt").exists() for run in run_specs(out)):
-            name = other.stem.removeprefix("budget-")
-            raise UserError(f"{out} holds runs of the {name} budget: --budget {name} continues them; choose another --out for {budget}")
+    others = [f for f in sorted(out.glob("budget-*.toml")) if f.name != config_file.name]
+    if others and any((run.folder / "checkpoint.pt").exists() for run in run_specs(out)):
+        name = others[0].stem.removeprefix("budget-")
+        raise UserError(f"{out} holds runs of the {name} budget: --budget {name} continues them; choose another --out for {budget}")
+    for other in others:
         other.unlink()  # its runs are gone
     config_file.write_text(_toml(BUDGETS[budget]))
     pending = [r for r in runs if not progress_of(r).get("done")]

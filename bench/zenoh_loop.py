@@ -36,8 +36,8 @@ def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dic
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
     flags = ["--low-latency"] if low_latency else []
-    all_cpus = frozenset(os.sched_getaffinity(0))
     if cpu is not None:
+        all_cpus = frozenset(os.sched_getaffinity(0))
         flags += ["--cpus", str(cpu), "--batch-scheduling"]
         pin_process(frozenset({cpu}))
         batch_scheduling()

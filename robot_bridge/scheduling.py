@@ -36,9 +36,14 @@ def parse_cpus(text: str) -> frozenset[int]:
     return frozenset(cpus)
 
 
-def _threads() -> list[int]:
-    """This process's threads: those already running (numpy's, zenoh's) as well as this one."""
-    return [int(thread_id) for thread_id in os.listdir("/proc/self/task")]
+def _every_thread(apply) -> None:
+    """``apply(thread_id)`` to each of this process's threads: those already running (numpy's,
+    zenoh's) as well as this one. Threads started later inherit what it set."""
+    for thread_id in os.listdir("/proc/self/task"):
+        try:
+            apply(int(thread_id))
+        except ProcessLookupError:  # the thread ended meanwhile
+            pass
 
 
 def pin_process(cpus: frozenset[int]) -> None:
@@ -49,13 +54,10 @@ def pin_process(cpus: frozenset[int]) -> None:
     if not cpus <= present:
         missing = ", ".join(map(str, sorted(cpus - present)))
         raise UserError(f"--cpus: this machine has no CPU {missing} (it has 0-{max(present)})")
-    for thread_id in _threads():
-        try:
-            os.sched_setaffinity(thread_id, cpus)
-        except ProcessLookupError:  # the thread ended meanwhile
-            pass
-        except OSError as error:  # none of them in this process's cpuset
-            raise UserError(f"--cpus: cannot run on CPU {', '.join(map(str, sorted(cpus)))} ({error.strerror})") from None
+    try:
+        _every_thread(lambda thread_id: os.sched_setaffinity(thread_id, cpus))
+    except OSError as error:  # none of them in this process's cpuset
+        raise UserError(f"--cpus: cannot run on CPU {', '.join(map(str, sorted(cpus)))} ({error.strerror})") from None
 
 
 def batch_scheduling(enabled: bool = True) -> None:
@@ -64,8 +66,4 @@ def batch_scheduling(enabled: bool = True) -> None:
     if not hasattr(os, "SCHED_BATCH"):
         raise UserError("--batch-scheduling needs Linux (this system has no SCHED_BATCH)")
     policy = os.SCHED_BATCH if enabled else os.SCHED_OTHER
-    for thread_id in _threads():
-        try:
-            os.sched_setscheduler(thread_id, policy, os.sched_param(0))
-        except ProcessLookupError:
-            pass
+    _every_thread(lambda thread_id: os.sched_setscheduler(thread_id, policy, os.sched_param(0)))

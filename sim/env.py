@@ -65,7 +65,7 @@ class RoadEnv(gym.Env):
         return self._observation(), self.sim.info(0)
 
     def step(self, action):
-        if not (type(action) is int and 0 <= action < 4 or self.action_space.contains(action)):  # the first test is 20 x cheaper
+        if not (type(action) is int and 0 <= action < self.action_space.n or self.action_space.contains(action)):  # the first test is 20 x cheaper
             raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
         linear, angular = self.sim.actions[int(action)]
         return self.step_twist(linear, angular)
