@@ -7,6 +7,7 @@ torch or pymunk, so they work on a ``pip install dqnbot[pi]``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import faulthandler
 import math
 import re
@@ -15,7 +16,7 @@ import sys
 from pathlib import Path
 
 from robot_bridge.errors import UserError
-from robot_bridge.scheduling import batch_scheduling, pin_process
+from robot_bridge.scheduling import batch_scheduling, keep_cpus_awake, pin_process
 
 
 # argparse types: a bad number is refused by argparse itself, with the flag's name and usage.
@@ -637,7 +638,8 @@ def main(argv: list[str] | None = None) -> int:
             pin_process(args.cpus)
         if getattr(args, "batch_scheduling", False):
             batch_scheduling()
-        args.func(args)
+        with keep_cpus_awake() if getattr(args, "keep_cpus_awake", False) else contextlib.nullcontext():  # for the command's length
+            args.func(args)
     except UserError as error:
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)
         return 2

@@ -7,7 +7,8 @@ right after a byte from another process arrives on a pipe (one every ``--pause``
 by blocking as a node does, or by polling without ever blocking; and back to back while
 another process keeps a second core busy. On a quiet physical machine the medians are close;
 on a virtual machine, a vCPU that halts or takes an interrupt can come back with its caches
-and predictors cold, and the step after it runs slower.
+and predictors cold, and the step after it runs slower. ``cpus_awake`` repeats the sleep and
+the blocking wait with idle CPUs polling instead of halting (``--keep-cpus-awake``; needs root).
 Prints one JSON line.
 """
 
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from machine import describe  # noqa: E402
+from machine import cpus_kept_awake, describe  # noqa: E402
 
 
 def step_ms(steps: int, before_each=lambda: None) -> float:
@@ -79,6 +80,14 @@ def pinged(pause: float, blocking: bool):
     return wait, close
 
 
+def after_blocking_message(steps: int, pause: float) -> float:
+    wait, close = pinged(pause, blocking=True)
+    try:
+        return step_ms(steps, wait)
+    finally:
+        close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=2000)
@@ -88,12 +97,12 @@ def main() -> None:
     result["step_ms_back_to_back"] = step_ms(args.steps)
     result["step_ms_after_sleep"] = step_ms(args.steps, lambda: time.sleep(args.pause))
     result["step_ms_after_busy_wait"] = step_ms(args.steps, lambda: busy_wait(args.pause))
-    for name, blocking in (("step_ms_after_message_blocking", True), ("step_ms_after_message_polling", False)):
-        wait, close = pinged(args.pause, blocking)
-        try:
-            result[name] = step_ms(args.steps, wait)
-        finally:
-            close()
+    result["step_ms_after_message_blocking"] = after_blocking_message(args.steps, args.pause)
+    wait, close = pinged(args.pause, blocking=False)
+    try:
+        result["step_ms_after_message_polling"] = step_ms(args.steps, wait)
+    finally:
+        close()
     neighbour = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         time.sleep(0.2)
@@ -101,6 +110,15 @@ def main() -> None:
     finally:
         neighbour.kill()
         neighbour.wait()
+    awake = cpus_kept_awake()
+    if isinstance(awake, str):
+        result["cpus_awake"] = {"unavailable": awake}
+    else:
+        with awake:
+            result["cpus_awake"] = {
+                "step_ms_after_sleep": step_ms(args.steps, lambda: time.sleep(args.pause)),
+                "step_ms_after_message_blocking": after_blocking_message(args.steps, args.pause),
+            }
     result["after_sleep_over_back_to_back"] = round(result["step_ms_after_sleep"] / result["step_ms_back_to_back"], 2)
     result["beside_busy_over_back_to_back"] = round(result["step_ms_beside_a_busy_core"] / result["step_ms_back_to_back"], 2)
     print(json.dumps(result))

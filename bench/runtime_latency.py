@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from machine import describe  # noqa: E402
+from machine import cpus_kept_awake, describe  # noqa: E402
 
 MODEL = Path(__file__).parent.parent / "models" / "fast.onnx"
 
@@ -132,6 +132,12 @@ def main() -> None:
     result.update(loop_latency(MODEL, args.frames, args.rate, low_latency=False))
     result["low_latency"] = loop_latency(MODEL, args.frames, args.rate, low_latency=True)
     result["onnxruntime_threads_2"] = loop_latency(MODEL, args.frames, args.rate, low_latency=False, threads=2)
+    awake = cpus_kept_awake()
+    if isinstance(awake, str):
+        result["cpus_awake"] = {"unavailable": awake}
+    else:
+        with awake:
+            result["cpus_awake"] = loop_latency(MODEL, args.frames, args.rate, low_latency=False)
     result.update(inference_times(MODEL, args.repeats))
     print(json.dumps(result))
 

@@ -4,7 +4,9 @@ A ``dqnbot sim`` node in its own process; this process drives it with the over-z
 on zenoh's default transport and on its low-latency one (``--low-latency``, in
 ``low_latency``), first with both processes free to run on any CPU, then with both on one
 shared core under SCHED_BATCH (``--cpus`` and ``--batch-scheduling``, in ``one_core`` and
-``one_core_low_latency``). Prints one JSON line, with the size of each message on the wire.
+``one_core_low_latency``), then free again with idle CPUs polling instead of halting
+(``--keep-cpus-awake``, in ``cpus_awake`` and ``cpus_awake_low_latency``; needs root).
+Prints one JSON line, with the size of each message on the wire.
 """
 
 from __future__ import annotations
@@ -21,12 +23,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from machine import describe  # noqa: E402
+from machine import cpus_kept_awake, describe  # noqa: E402
 
 
-def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dict, dict]:
+def lockstep(steps: int, low_latency: bool, cpu: int | None = None, awake: bool = False) -> tuple[dict, dict]:
     """Drive a ``dqnbot sim`` node in its own process for ``steps`` lockstep steps; with ``cpu``,
-    both processes run on that CPU only, under SCHED_BATCH."""
+    both processes run on that CPU only, under SCHED_BATCH; ``awake``: the node is started with
+    ``--keep-cpus-awake`` (the caller holds the same request)."""
     from robot_bridge.scheduling import batch_scheduling, pin_process
     from robot_bridge.session import SessionOptions
     from sim.remote_env import RobotNotResponding, ZenohRoadEnv
@@ -35,7 +38,7 @@ def lockstep(steps: int, low_latency: bool, cpu: int | None = None) -> tuple[dic
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
-    flags = ["--low-latency"] if low_latency else []
+    flags = (["--low-latency"] if low_latency else []) + (["--keep-cpus-awake"] if awake else [])
     if cpu is not None:
         all_cpus = frozenset(os.sched_getaffinity(0))
         flags += ["--cpus", str(cpu), "--batch-scheduling"]
@@ -90,6 +93,13 @@ def main() -> None:
     cpu = min(os.sched_getaffinity(0))
     one_core, _ = lockstep(args.steps, low_latency=False, cpu=cpu)
     one_core_low_latency, _ = lockstep(args.steps, low_latency=True, cpu=cpu)
+    awake = cpus_kept_awake()
+    if isinstance(awake, str):
+        cpus_awake = cpus_awake_low_latency = {"unavailable": awake}
+    else:
+        with awake:
+            cpus_awake, _ = lockstep(args.steps, low_latency=False, awake=True)
+            cpus_awake_low_latency, _ = lockstep(args.steps, low_latency=True, awake=True)
     sizes = {
         "camera": len(protocol.encode(protocol.CameraFrame(observation["camera"]))[0]),
         "scan": len(protocol.encode(protocol.Scan(observation["range"]))[0]),
@@ -100,7 +110,8 @@ def main() -> None:
     }
     print(json.dumps({
         "bench": "zenoh_loop", **describe(), "steps": args.steps, **default, "low_latency": low_latency,
-        "one_core": one_core, "one_core_low_latency": one_core_low_latency, "message_bytes": sizes, "bytes_per_step": sum(sizes.values()),
+        "one_core": one_core, "one_core_low_latency": one_core_low_latency,
+        "cpus_awake": cpus_awake, "cpus_awake_low_latency": cpus_awake_low_latency, "message_bytes": sizes, "bytes_per_step": sum(sizes.values()),
     }))  # fmt: skip
 
 

@@ -1,4 +1,5 @@
-"""Where and how the kernel runs a node's threads: ``--cpus`` and ``--batch-scheduling``.
+"""Where and how the kernel runs a node's threads: ``--cpus``, ``--batch-scheduling`` and
+``--keep-cpus-awake``.
 
 A lockstep loop is a chain of hand-overs between threads: the driver's command wakes the
 node's receive thread, which wakes the node's loop, whose sensors wake the driver's receive
@@ -13,11 +14,19 @@ Linux's ``SCHED_BATCH`` policy (``--batch-scheduling``) a woken thread waits unt
 one blocks. That suits a lockstep loop, where every thread blocks right after handing over,
 and not a robot in real time, whose commands should preempt whatever runs.
 ``bench/zenoh_loop.py`` measures lockstep both ways.
+
+``--keep-cpus-awake`` removes the wake-ups instead: it asks Linux (PM QoS, through
+``/dev/cpu_dma_latency``) for CPUs that leave idle at once, so an idle CPU polls instead of
+halting, and a thread woken on it starts without the slow first few hundred microseconds. The
+request holds for every CPU while the process runs and ends with it; an idle CPU then burns
+power, and a VM's vCPU burns host time.
 """
 
 from __future__ import annotations
 
 import os
+import struct
+from typing import BinaryIO
 
 from robot_bridge.errors import UserError
 
@@ -67,3 +76,25 @@ def batch_scheduling(enabled: bool = True) -> None:
         raise UserError("--batch-scheduling needs Linux (this system has no SCHED_BATCH)")
     policy = os.SCHED_BATCH if enabled else os.SCHED_OTHER
     _every_thread(lambda thread_id: os.sched_setscheduler(thread_id, policy, os.sched_param(0)))
+
+
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+
+
+def keep_cpus_awake(device: str = CPU_LATENCY_DEVICE) -> BinaryIO:
+    """Ask the kernel to keep every CPU out of idle states that take any time to leave, for as
+    long as the returned file stays open (the kernel drops the request when it is closed, or
+    when the process exits)."""
+    try:
+        request = os.fdopen(os.open(device, os.O_WRONLY), "wb", buffering=0)  # a device: never create a file
+    except OSError as error:
+        hint = " (it takes root, or write access to that device)" if isinstance(error, PermissionError) else ""
+        raise UserError(f"--keep-cpus-awake: cannot open {device}: {error.strerror}{hint}") from None
+    request.write(struct.pack("i", 0))  # the longest wake-up latency allowed, in microseconds
+    return request
+
+
+def cpu_latency_limit(device: str = CPU_LATENCY_DEVICE) -> int:
+    """The longest CPU wake-up latency that the kernel now allows, in microseconds, over every request."""
+    with open(device, "rb") as current:
+        return struct.unpack("i", current.read(4))[0]

@@ -3,7 +3,8 @@
 ``--namespace``, ``--listen``, ``--connect``, ``--zenoh-config FILE`` (TLS, authentication,
 access control: any zenoh JSON5 config), ``--multicast`` (scouting is off unless asked,
 so nodes find each other only through the endpoints given) and ``--low-latency``; beside them,
-``--cpus`` and ``--batch-scheduling`` (``robot_bridge.scheduling``), which every node takes too.
+``--cpus``, ``--batch-scheduling`` and ``--keep-cpus-awake`` (``robot_bridge.scheduling``),
+which every node takes too.
 
 ``--low-latency`` turns on zenoh's low-latency unicast transport: each sample is written to
 the socket by the thread that puts it, without the batching pipeline and QoS queues. A peer
@@ -86,6 +87,9 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
                          help="Linux's SCHED_BATCH: this process's threads, once woken, wait for the running thread to block "
                               "instead of preempting it; for lockstep on one core (the driving process so too), not for a robot "
                               "in real time")  # fmt: skip
+    process.add_argument("--keep-cpus-awake", action="store_true",
+                         help="while this process runs, idle CPUs poll instead of halting (Linux PM QoS; needs root): "
+                              "messages wake threads sooner, for more power, or host CPU time on a VM (docs/protocol.md)")  # fmt: skip
 
 
 def _cpus(text: str) -> frozenset[int]:

@@ -1,4 +1,5 @@
-"""``--cpus`` and ``--batch-scheduling``: every thread of a node, those it started before and after."""
+"""``--cpus`` and ``--batch-scheduling``: every thread of a node, those it started before and after;
+``--keep-cpus-awake``: the kernel's CPU latency limit held at 0 while the process runs."""
 
 import os
 import subprocess
@@ -7,7 +8,8 @@ import sys
 import pytest
 
 from conftest import ROOT, dqnbot_process, node_alive, stop_process
-from robot_bridge.scheduling import parse_cpus
+from robot_bridge.errors import UserError
+from robot_bridge.scheduling import CPU_LATENCY_DEVICE, cpu_latency_limit, keep_cpus_awake, parse_cpus
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux-only")
 
@@ -70,3 +72,36 @@ def test_a_cpu_this_machine_lacks_is_one_error_line():
     result = subprocess.run([sys.executable, "-m", "agent.cli", "sim", "--cpus", missing], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert result.returncode == 2
     assert f"--cpus: this machine has no CPU {missing}" in result.stderr and "Traceback" not in result.stderr
+
+
+def _latency_limit_settable() -> bool:
+    """Whether this test may request a CPU latency limit, and can tell when its own request holds."""
+    return os.access(CPU_LATENCY_DEVICE, os.W_OK) and cpu_latency_limit() != 0
+
+
+needs_pm_qos = pytest.mark.skipif(not _latency_limit_settable(), reason=f"needs write access to {CPU_LATENCY_DEVICE}, with no other process holding it at 0")
+
+
+@needs_pm_qos
+def test_cpus_are_kept_awake_exactly_while_the_request_is_open():
+    before = cpu_latency_limit()
+    with keep_cpus_awake():
+        assert cpu_latency_limit() == 0
+    assert cpu_latency_limit() == before
+
+
+@needs_pm_qos
+def test_a_node_started_with_keep_cpus_awake_holds_them_awake_until_it_exits(endpoint):
+    before = cpu_latency_limit()
+    node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0", "--keep-cpus-awake")
+    try:
+        assert node_alive(endpoint, timeout=30)
+        assert cpu_latency_limit() == 0
+    finally:
+        stop_process(node)
+    assert cpu_latency_limit() == before
+
+
+def test_keeping_cpus_awake_where_the_kernel_offers_no_way_is_a_clear_error(tmp_path):
+    with pytest.raises(UserError, match=r"--keep-cpus-awake: cannot open .*cpu_dma_latency: No such file or directory"):
+        keep_cpus_awake(str(tmp_path / "cpu_dma_latency"))
