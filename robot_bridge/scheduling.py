@@ -90,7 +90,11 @@ def keep_cpus_awake(device: str = CPU_LATENCY_DEVICE) -> BinaryIO:
     except OSError as error:
         hint = " (it takes root, or write access to that device)" if isinstance(error, PermissionError) else ""
         raise UserError(f"--keep-cpus-awake: cannot open {device}: {error.strerror}{hint}") from None
-    request.write(struct.pack("i", 0))  # the longest wake-up latency allowed, in microseconds
+    try:
+        request.write(struct.pack("i", 0))  # the longest wake-up latency allowed, in microseconds
+    except OSError as error:
+        request.close()
+        raise UserError(f"--keep-cpus-awake: {device} refused the request: {error.strerror}") from None
     return request
 
 

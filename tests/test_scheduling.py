@@ -105,3 +105,7 @@ def test_a_node_started_with_keep_cpus_awake_holds_them_awake_until_it_exits(end
 def test_keeping_cpus_awake_where_the_kernel_offers_no_way_is_a_clear_error(tmp_path):
     with pytest.raises(UserError, match=r"--keep-cpus-awake: cannot open .*cpu_dma_latency: No such file or directory"):
         keep_cpus_awake(str(tmp_path / "cpu_dma_latency"))
+    assert not (tmp_path / "cpu_dma_latency").exists()  # never created in its place
+    if os.access("/dev/full", os.W_OK):  # a device that takes no write
+        with pytest.raises(UserError, match="--keep-cpus-awake: /dev/full refused the request: No space left on device"):
+            keep_cpus_awake("/dev/full")
