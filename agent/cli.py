@@ -290,7 +290,7 @@ def cmd_export(args: argparse.Namespace) -> None:
     spec = report.spec
     print(
         f"wrote {report.path} ({report.path.stat().st_size / 1e6:.2f} MB): {spec.preset}/{spec.method} seed {spec.seed}, "
-        f"{spec.steps} steps, score {spec.score if spec.score is not None else 'n/a'}\n"
+        f"{spec.steps:,} steps, evaluation score {'n/a' if spec.score is None else f'{spec.score:,.0f}'}\n"
         f"verified on {report.samples} simulator observations: onnxruntime vs torch max |dQ| {report.max_abs_diff:.2e}, "
         f"argmax agreement {100 * report.argmax_agreement:.1f}%"
     )
