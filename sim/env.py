@@ -24,6 +24,14 @@ def observation_space(config: SimConfig) -> spaces.Dict:
     )
 
 
+def checked_action(space: spaces.Discrete, action) -> int:
+    """``action`` as an index into the action table; ValueError if ``space`` does not hold it.
+    A plain int is checked by hand: gymnasium's general test costs 20 times as much."""
+    if not (type(action) is int and 0 <= action < space.n or space.contains(action)):
+        raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
+    return int(action)
+
+
 def resolve_config(config: SimConfig | None, track: str | None) -> SimConfig:
     config = config or SimConfig()
     if track is not None and track != config.track.name:
@@ -65,9 +73,7 @@ class RoadEnv(gym.Env):
         return self._observation(), self.sim.info(0)
 
     def step(self, action):
-        if not (type(action) is int and 0 <= action < self.action_space.n or self.action_space.contains(action)):  # the first test is 20 x cheaper
-            raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
-        linear, angular = self.sim.actions[int(action)]
+        linear, angular = self.sim.actions[checked_action(self.action_space, action)]
         return self.step_twist(linear, angular)
 
     def step_twist(self, linear: float, angular: float):

@@ -23,7 +23,7 @@ from robot_bridge.node import Counters, Inbox, Publishers, decode_incoming
 from robot_bridge.session import SessionOptions, open_session
 from sim.config import SimConfig
 from sim.core import is_far, rewards
-from sim.env import observation_space
+from sim.env import checked_action, observation_space
 
 REPLY_TOPICS = {protocol.IMAGE: "camera", protocol.LASER_SCAN: "scan", protocol.BOOL: "collision", protocol.ODOMETRY: "odom", protocol.FLOAT64: "progress"}
 SENSOR_TOPICS = ("camera", "scan", "collision", "odom", "progress")
@@ -116,9 +116,7 @@ class ZenohRoadEnv(gym.Env):
         return messages
 
     def step(self, action):
-        if not self.action_space.contains(action):
-            raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
-        linear, angular = self.actions[int(action)]
+        linear, angular = self.actions[checked_action(self.action_space, action)]
         meta = self.sequencer.next()
         self.publishers.put({"cmd_vel": protocol.Command(float(linear), float(angular), meta.stamp_ns)}, meta)
         messages = self._await(meta.seq)

@@ -141,6 +141,16 @@ def test_batched_env_equals_single_envs_with_the_same_seeds():
     assert endings > 5
 
 
+def test_an_action_outside_the_four_is_refused_and_numpy_integers_are_taken():
+    env = RoadEnv()
+    env.reset(seed=0)
+    for bad in (4, -1, 1.5, "2", None):
+        with pytest.raises(ValueError, match="action must be 0, 1, 2 or 3"):
+            env.step(bad)
+    env.step(np.int64(2))  # gymnasium's own test takes numpy integers
+    env.step(3)
+
+
 def test_vector_env_spaces_and_bad_actions():
     vector = VectorRoadEnv(3)
     observations, _ = vector.reset(seed=0)
