@@ -80,8 +80,8 @@ def pinged(pause: float, blocking: bool):
     return wait, close
 
 
-def after_blocking_message(steps: int, pause: float) -> float:
-    wait, close = pinged(pause, blocking=True)
+def after_message(steps: int, pause: float, blocking: bool) -> float:
+    wait, close = pinged(pause, blocking)
     try:
         return step_ms(steps, wait)
     finally:
@@ -97,12 +97,8 @@ def main() -> None:
     result["step_ms_back_to_back"] = step_ms(args.steps)
     result["step_ms_after_sleep"] = step_ms(args.steps, lambda: time.sleep(args.pause))
     result["step_ms_after_busy_wait"] = step_ms(args.steps, lambda: busy_wait(args.pause))
-    result["step_ms_after_message_blocking"] = after_blocking_message(args.steps, args.pause)
-    wait, close = pinged(args.pause, blocking=False)
-    try:
-        result["step_ms_after_message_polling"] = step_ms(args.steps, wait)
-    finally:
-        close()
+    result["step_ms_after_message_blocking"] = after_message(args.steps, args.pause, blocking=True)
+    result["step_ms_after_message_polling"] = after_message(args.steps, args.pause, blocking=False)
     neighbour = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         time.sleep(0.2)
@@ -117,7 +113,7 @@ def main() -> None:
         with awake:
             result["cpus_awake"] = {
                 "step_ms_after_sleep": step_ms(args.steps, lambda: time.sleep(args.pause)),
-                "step_ms_after_message_blocking": after_blocking_message(args.steps, args.pause),
+                "step_ms_after_message_blocking": after_message(args.steps, args.pause, blocking=True),
             }
     result["after_sleep_over_back_to_back"] = round(result["step_ms_after_sleep"] / result["step_ms_back_to_back"], 2)
     result["beside_busy_over_back_to_back"] = round(result["step_ms_beside_a_busy_core"] / result["step_ms_back_to_back"], 2)
