@@ -2,6 +2,10 @@
 
 Input is the uint8 frame stack (N, k, H, W); scaling to [0, 1] happens inside, so an export
 of this module takes uint8 frames exactly as the runtime produces them.
+
+The poolings round down, so for some frame sizes the last row or column of a frame never
+reaches the output (for 50x30 frames: row 29 and column 49). The network does not read them:
+the same function, on less work (6.6 % of conv1's for 50x30, in every forward and backward pass).
 """
 
 from __future__ import annotations
@@ -27,10 +31,18 @@ class MaxPool2x2(nn.MaxPool2d):
         return torch.maximum(rows[..., 0::2], rows[..., 1::2])
 
 
+def used_input_size(size: int, kernel: int = 8) -> int:
+    """The rows (or columns) of a ``size``-long input that reach the output of two valid
+    ``kernel``-wide convolutions, each followed by a 2x2 pooling that rounds down."""
+    pooled = ((size - kernel + 1) // 2 - kernel + 1) // 2
+    return 2 * (2 * pooled + kernel - 1) + kernel - 1
+
+
 class QNetwork(nn.Module):
     def __init__(self, frame_stack: int, height: int, width: int, num_actions: int = 4, hidden: int = 256):
         super().__init__()
         self.input_shape = (frame_stack, height, width)
+        self.used_height, self.used_width = used_input_size(height), used_input_size(width)
         # ReLU after the pooling: the same function as before it (ReLU is monotonic), on a
         # quarter of the values.
         self.features = nn.Sequential(
@@ -52,4 +64,5 @@ class QNetwork(nn.Module):
         self.head = nn.Sequential(nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, num_actions))
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        frames = frames[..., : self.used_height, : self.used_width]
         return self.head(self.features(frames.float() * (1.0 / 255.0))).float()

@@ -285,6 +285,23 @@ def test_network_input_follows_the_camera_and_rejects_tiny_images():
         QNetwork(4, 20, 20)
 
 
+@pytest.mark.parametrize("height, width, used", [(30, 50, (29, 49)), (31, 51, (29, 49)), (40, 37, (37, 37))])
+def test_the_network_reads_exactly_the_pixels_that_reach_its_output(height, width, used):
+    torch.manual_seed(0)
+    network = QNetwork(4, height, width)
+    assert (network.used_height, network.used_width) == used
+    reading_all = QNetwork(4, height, width)
+    reading_all.load_state_dict(network.state_dict())
+    reading_all.used_height, reading_all.used_width = height, width
+    frames = torch.rand(3, 4, height, width, requires_grad=True)
+    q = reading_all(frames)
+    q.sum().backward()
+    reached = frames.grad.abs().sum(dim=(0, 1)) > 0
+    rows, columns = reached.any(dim=1).nonzero().max().item() + 1, reached.any(dim=0).nonzero().max().item() + 1
+    assert (rows, columns) == used
+    torch.testing.assert_close(network(frames.detach()), q.detach(), rtol=1e-5, atol=1e-6)
+
+
 def test_exploration_schedules_and_presets():
     assert ExplorationConfig().at(123456) == 0.2
     linear = ExplorationConfig(schedule="linear", start=1.0, end=0.1, decay_steps=100)
