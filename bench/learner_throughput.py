@@ -46,18 +46,21 @@ def ours(preset_name: str, steps: int, device: str) -> dict:
     return {"env_steps_per_s": round(result.env_steps_per_s, 1), "updates_per_s": round(result.updates_per_s, 1)}
 
 
-def update_latency_ms(bf16: bool, repeats: int = 50) -> float:
+def update_latency_ms(baseline: bool, repeats: int = 50) -> tuple[str, float]:
+    """(what ran, ms) of one batch-32 update: the plain fp32 NCHW baseline, or the update as the
+    trainer runs it on this CPU (channels-last; bf16 autocast where the CPU has AMX)."""
     import torch
 
     from agent.config import DQNConfig
     from agent.dqn import DQN
     from agent.replay import Batch
 
-    agent = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=bf16)
-    if not bf16:  # the plain baseline: NCHW fp32
+    agent = DQN(DQNConfig(), (4, 30, 50), torch.device("cpu"), bf16=False if baseline else None)
+    if baseline:
         agent.memory_format = torch.contiguous_format
         agent.online.to(memory_format=torch.contiguous_format)
         agent.target.to(memory_format=torch.contiguous_format)
+    name = "fp32_nchw" if baseline else f"{'bf16' if agent.bf16 else 'fp32'}_channels_last"
     rng = np.random.default_rng(0)
     batch = Batch(
         rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8), rng.integers(0, 4, 32), rng.random(32, dtype=np.float32),
@@ -68,7 +71,7 @@ def update_latency_ms(bf16: bool, repeats: int = 50) -> float:
     start = time.perf_counter()
     for _ in range(repeats):
         agent.update(batch)
-    return 1000 * (time.perf_counter() - start) / repeats
+    return name, 1000 * (time.perf_counter() - start) / repeats
 
 
 def in_fresh_interpreter(run: str, steps: int, device: str) -> dict:
@@ -156,9 +159,11 @@ def main() -> None:
         result["paper_vs_sb3"] = round(result["paper"]["env_steps_per_s"] / result["sb3_paper_settings"]["env_steps_per_s"], 2)
         result["paper_vs_sb3_each_round"] = [round(a["env_steps_per_s"] / b["env_steps_per_s"], 2) for a, b in zip(paper, sb3)]
         result["sb3_keep_freed_memory"] = in_fresh_interpreter("sb3-keep-freed-memory", args.paper_steps, args.device)
-    result["update_ms_fp32_nchw"] = round(update_latency_ms(bf16=False), 2)  # the plain baseline: default allocator
-    keep_freed_memory()  # as agent.train does
-    result["update_ms_bf16_channels_last"] = round(update_latency_ms(bf16=True), 2)
+    for baseline in (True, False):
+        if not baseline:
+            keep_freed_memory()  # as agent.train does; the baseline runs on the default allocator
+        name, ms = update_latency_ms(baseline)
+        result[f"update_ms_{name}"] = round(ms, 2)
     result["fast"] = ours("fast", args.fast_steps, args.device)
     print(json.dumps(result))
 
