@@ -230,11 +230,14 @@ def train(
         save_checkpoint()
         return metrics
 
-    bar = progress_bar(total=config.total_steps, initial=step, unit="step", desc=f"{config.preset}/{dqn_cfg.method} seed {config.seed}", disable=not show_progress)
+    budget_s = config.max_minutes * 60 if config.max_minutes else float("inf")
+    # A run on a time budget ends when its time is up, not at total_steps: no step-based ETA.
+    timed = {"bar_format": "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"} if config.max_minutes else {}
+    bar = progress_bar(total=config.total_steps, initial=step, unit="step", desc=f"{config.preset}/{dqn_cfg.method} seed {config.seed}",
+                       disable=not show_progress, **timed)  # fmt: skip
     last_eval = log.rows[-1]["score"] if log.rows else "-"
     losses: list[torch.Tensor] = []
     session_start, wall_at_start, steps_at_start, updates_at_start = time.perf_counter(), wall_s, step, agent.updates
-    budget_s = config.max_minutes * 60 if config.max_minutes else float("inf")
 
     def elapsed() -> float:
         return time.perf_counter() - session_start
@@ -281,7 +284,11 @@ def train(
                 log.scalars(step, {"train/loss": torch.stack(losses).mean().item(), "train/epsilon": epsilon,
                                    "speed/env_steps_per_s": steps_per_s, "speed/updates_per_s": updates_per_s})  # fmt: skip
                 losses.clear()
-                bar.set_postfix_str(f"{steps_per_s:.0f} steps/s, {updates_per_s:.0f} updates/s, eval {last_eval}", refresh=False)
+                time_left = ""
+                if config.max_minutes:
+                    left_s = int(max(0.0, budget_s - wall_at_start - seconds))
+                    time_left = f", {left_s // 60}:{left_s % 60:02d} left"
+                bar.set_postfix_str(f"{steps_per_s:.0f} steps/s, {updates_per_s:.0f} updates/s, eval {last_eval}{time_left}", refresh=False)
             if stop_after_steps is not None and step >= stop_after_steps:
                 break
     finally:
