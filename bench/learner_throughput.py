@@ -159,11 +159,11 @@ def main() -> None:
         result["paper_vs_sb3"] = round(result["paper"]["env_steps_per_s"] / result["sb3_paper_settings"]["env_steps_per_s"], 2)
         result["paper_vs_sb3_each_round"] = [round(a["env_steps_per_s"] / b["env_steps_per_s"], 2) for a, b in zip(paper, sb3)]
         result["sb3_keep_freed_memory"] = in_fresh_interpreter("sb3-keep-freed-memory", args.paper_steps, args.device)
-    for baseline in (True, False):
-        if not baseline:
-            keep_freed_memory()  # as agent.train does; the baseline runs on the default allocator
-        name, ms = update_latency_ms(baseline)
-        result[f"update_ms_{name}"] = round(ms, 2)
+    name, ms = update_latency_ms(baseline=True)  # on the default allocator
+    result[f"update_ms_{name}"] = round(ms, 2)
+    keep_freed_memory()  # as agent.train does
+    name, ms = update_latency_ms(baseline=False)
+    result[f"update_ms_{name}"] = round(ms, 2)
     result["fast"] = ours("fast", args.fast_steps, args.device)
     print(json.dumps(result))
 
