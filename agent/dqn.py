@@ -119,13 +119,12 @@ class DQN:
         rewards = torch.from_numpy(batch.rewards).to(self.device) * self.config.reward_scale
         terminals = torch.from_numpy(batch.terminals).to(self.device)
         with self._autocast():
-            if self.config.double_dqn:
-                q_all = self.online(torch.cat([obs, next_obs]))
-                q, next_online = q_all[: len(obs)], q_all[len(obs) :].detach()
-            else:
-                q, next_online = self.online(obs), None
+            q = self.online(obs)
             with torch.no_grad():
                 next_target = self.target(next_obs)
+                # Double DQN's choice of a*, in a pass of its own: had it shared a pass with
+                # ``obs``, the backward pass would run over both halves, doubling its cost.
+                next_online = self.online(next_obs) if self.config.double_dqn else None
         q = q.gather(1, actions).squeeze(1)
         y = td_targets(rewards, terminals, next_target, self.config.gamma, next_online)
         if self.config.loss == "huber":

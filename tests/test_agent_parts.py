@@ -164,6 +164,31 @@ def test_loss_falls_on_a_fixed_batch(device):
     assert last < 0.2 * first
 
 
+@pytest.mark.parametrize("double_dqn", [False, True])
+def test_the_loss_and_its_gradient_are_the_td_errors_of_the_online_q_values(double_dqn):
+    torch.manual_seed(0)
+    agent = DQN(DQNConfig(double_dqn=double_dqn, loss="huber", reward_scale=0.1, gamma=0.9), (4, 30, 50), torch.device("cpu"), bf16=False)
+    with torch.no_grad():  # a target unlike the online network, so that the argmax's network matters
+        for parameter in agent.target.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    batch = _random_batch(np.random.default_rng(1))
+    obs, next_obs = torch.from_numpy(batch.observations), torch.from_numpy(batch.next_observations)
+    with torch.no_grad():
+        next_target = agent.target(next_obs)
+        chooser = agent.online(next_obs) if double_dqn else next_target
+        best_next = next_target.gather(1, chooser.argmax(dim=1, keepdim=True)).squeeze(1)
+    y = 0.1 * torch.from_numpy(batch.rewards) + 0.9 * (1 - torch.from_numpy(batch.terminals)) * best_next
+    q = agent.online(obs).gather(1, torch.from_numpy(batch.actions).unsqueeze(1)).squeeze(1)
+    expected = torch.nn.functional.smooth_l1_loss(q, y)
+    expected_gradients = torch.autograd.grad(expected, list(agent.online.parameters()))
+
+    loss = agent.loss(batch)
+    gradients = torch.autograd.grad(loss, list(agent.online.parameters()))
+    torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-7)
+    for gradient, expected_gradient in zip(gradients, expected_gradients):
+        torch.testing.assert_close(gradient, expected_gradient, rtol=1e-4, atol=1e-7)
+
+
 def _random_batch(rng: np.random.Generator) -> Batch:
     return Batch(
         observations=rng.integers(0, 256, (32, 4, 30, 50), dtype=np.uint8),
