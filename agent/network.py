@@ -16,9 +16,10 @@ from torch import nn
 
 class MaxPool2x2(nn.MaxPool2d):
     """``nn.MaxPool2d(2)``. Where no gradient will flow and the input is large (the target
-    network's batch at the first pooling), the same maxima come from four strided views,
-    without the argmax indices max_pool2d also writes (an int64 per input): about half the
-    time. Small inputs, training and export take max_pool2d itself."""
+    network's batch, or Double DQN's pass over the next states, at the first pooling), the
+    same maxima come from four strided views, without the argmax indices max_pool2d also
+    writes (an int64 per input): about half the time. Small inputs, training and export take
+    max_pool2d itself."""
 
     def __init__(self):
         super().__init__(2)
