@@ -10,6 +10,7 @@ import argparse
 import contextlib
 import faulthandler
 import math
+import os
 import re
 import signal
 import sys
@@ -59,6 +60,15 @@ def positive(text: str) -> float:
     return value
 
 
+def size_text(size_bytes: int) -> str:
+    """A file size as a person reads it: 21.3 kB, 4.20 MB."""
+    if size_bytes < 1000:
+        return f"{size_bytes} bytes"
+    if size_bytes < 1_000_000:
+        return f"{size_bytes / 1e3:.1f} kB"
+    return f"{size_bytes / 1e6:.2f} MB"
+
+
 def non_negative(text: str) -> float:
     value = _real(text)
     if value < 0:
@@ -80,6 +90,12 @@ def _sim_config(args: argparse.Namespace):
     config = load_toml(SimConfig, args.config, "sim") if getattr(args, "config", None) else SimConfig()
     if getattr(args, "track", None):
         config = replace(config, {"track": {"name": args.track}}, "sim")
+    if getattr(args, "robot", None):
+        from robot_bridge.config import RobotConfig
+        from robot_bridge.tomlconfig import to_dict
+
+        drive = load_toml(RobotConfig, args.robot).drive
+        config = replace(config, {"drive": to_dict(drive), "robot": {"wheel_base_m": drive.wheel_base_m}}, "sim")
     return config
 
 
@@ -265,7 +281,8 @@ def cmd_record(args: argparse.Namespace) -> None:
         finally:
             recorder.close()
     s = recorder.stats
-    print(f"wrote {args.out}: {s.messages} messages, {s.bytes / 1e6:.1f} MB" + (f" ({s.skipped} not CDR, skipped)" if s.skipped else ""))
+    on_disk = os.path.getsize(args.out)
+    print(f"wrote {args.out}: {s.messages} messages, {size_text(on_disk)} on disk" + (f" ({s.skipped} not CDR, skipped)" if s.skipped else ""))
 
 
 def cmd_replay(args: argparse.Namespace) -> None:
@@ -462,6 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
     def sim_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--config", metavar="FILE.toml", help="simulator settings: a [sim] table (see docs/config.md)")
         p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
+        p.add_argument("--robot", metavar="robot.toml", help="the robot's limits (speeds, acceleration, wheel base) from the bridge's robot.toml")
 
     p = command("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
     sim_options(p)

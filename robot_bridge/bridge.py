@@ -3,7 +3,8 @@
 Every period T it reads the camera and the range sensors and publishes camera, scan and
 collision (a bumper, or any range under ``collision_distance_m``). Commands on ``cmd_vel``
 pass the safety gate (fresh, in order, no e-stop), become wheel speeds within the limits,
-slew-limited, and drive the motors as soon as they arrive. The motors stop on the watchdog,
+and drive the motors as soon as they arrive, ramping each wheel at the acceleration limit
+(updated every RAMP_UPDATE_S until it reaches the commanded speed). The motors stop on the watchdog,
 on an e-stop, on exit, on signals and on any driver error.
 """
 
@@ -22,6 +23,8 @@ from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
 from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys
 from robot_bridge.safety import CommandGate
+
+RAMP_UPDATE_S = 0.02  # while the wheels ramp towards a command, the motors are set this often
 
 
 @dataclass
@@ -92,6 +95,7 @@ class Bridge:
         self.status = StatusLine("dqnbot bridge", status_every_s)
         self.steps = 0
         self.duty = (0.0, 0.0)
+        self.ramping = False
         self._last_drive = time.monotonic()
 
     def handle(self, item) -> None:
@@ -113,10 +117,12 @@ class Bridge:
         if state.stopped_by:
             self.slew.reset()
             self.duty = (0.0, 0.0)
+            self.ramping = False
             self.hardware.drive.stop()
         else:
-            left, right = self.slew(left, right, min(now - self._last_drive, self.period_s))
-            self.duty = duties(left, right, self.config.drive)
+            self.slew(left, right, min(now - self._last_drive, RAMP_UPDATE_S))
+            self.ramping = not self.slew.settled(left, right)
+            self.duty = duties(self.slew.left, self.slew.right, self.config.drive)
             self.hardware.drive.set(*self.duty)
         self._last_drive = now
 
@@ -135,9 +141,13 @@ class Bridge:
         next_tick = time.monotonic()
         try:
             while not should_stop() and (max_steps is None or self.steps < max_steps):
-                item = self.inbox.get(timeout=next_tick - time.monotonic())
+                wake = min(next_tick, time.monotonic() + RAMP_UPDATE_S) if self.ramping else next_tick
+                item = self.inbox.get(timeout=wake - time.monotonic())
                 if item is not None:
                     self.handle(item)
+                    continue
+                if time.monotonic() < next_tick:
+                    self.drive()  # the next step of a ramp
                     continue
                 self.sense()
                 self.drive()  # the watchdog acts here when commands stop

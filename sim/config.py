@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from robot_bridge.actions import MotionConfig
+from robot_bridge.actions import ACTION_NAMES, MotionConfig
+from robot_bridge.config import DriveConfig
 from robot_bridge.tomlconfig import check, check_positive
 
 
@@ -125,6 +126,7 @@ class SimConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)  # the robot's limits: robot.toml's [drive] table
     ranges: RangeConfig = field(default_factory=RangeConfig)
     cameras: tuple[CameraConfig, ...] = (CameraConfig(),)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -140,10 +142,30 @@ class SimConfig:
         check(len(sizes) == 1, f"{path}.cameras", "all cameras must have the same height in pixels")
         check(self.max_episode_steps >= 1, f"{path}.max_episode_steps", f"must be at least 1, got {self.max_episode_steps}")
         check(
+            self.drive.wheel_base_m == self.robot.wheel_base_m,
+            f"{path}.drive.wheel_base_m",
+            f"must equal {path}.robot.wheel_base_m ({self.robot.wheel_base_m}): one robot, one wheel base",
+        )
+        self._check_actions_within_limits(path)
+        check(
             self.restart.min_clearance_m > self.robot.body_radius_m,
             f"{path}.restart.min_clearance_m",
             "must exceed the body radius, or restarts would touch a wall",
         )
+
+    def _check_actions_within_limits(self, path: str) -> None:
+        """A primitive the robot would clamp would not mean what the motion table says."""
+        from robot_bridge.kinematics import twist_to_wheels, wheels_to_twist
+
+        for name, (linear, angular) in zip(ACTION_NAMES, self.motion.table()):
+            clamped_linear, clamped_angular = wheels_to_twist(*twist_to_wheels(linear, angular, self.drive), self.drive)
+            check(
+                abs(clamped_linear - linear) < 1e-9 and abs(clamped_angular - angular) < 1e-9,
+                f"{path}.motion",
+                f"action {name} ({linear:.3f} m/s, {angular:.3f} rad/s) exceeds the robot's limits in {path}.drive "
+                f"(max_linear_m_s {self.drive.max_linear_m_s}, max_angular_rad_s {self.drive.max_angular_rad_s}, "
+                f"full_duty_speed_m_s {self.drive.full_duty_speed_m_s})",
+            )
 
     @property
     def image_shape(self) -> tuple[int, int, int]:

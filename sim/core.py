@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels, wheels_to_twist
 from sim.camera import CameraRig
 from sim.config import RewardConfig, SimConfig
 from sim.physics import PhysicsWorld, substeps_for
@@ -47,9 +48,10 @@ class Simulation:
         self.num_robots = num_robots
         self.track = build_track(config.track)
         self.actions = config.motion.table()
-        fastest = np.abs(self.actions).max(axis=0)
-        substeps = substeps_for(config.robot, fastest[0], fastest[1], config.motion.period_s)
+        substeps = substeps_for(config.robot, *fastest_twist(config.drive), config.motion.period_s)
         self.physics = PhysicsWorld(self.track, config.robot, num_robots, substeps)
+        self.wheels = SlewLimiter(config.drive, (num_robots,))  # the wheels' speeds, m/s
+        self.clamped = np.zeros(num_robots, np.int64)  # commands the robot's limits changed, per robot
         self._poses = np.zeros((num_robots, 3))
         self.cameras = CameraRig(config.cameras, config.robot, self.track)
         self.range_sensors = RangeSensors(config.ranges, config.robot, self.track)
@@ -80,6 +82,7 @@ class Simulation:
             if track.clearance(x, y) >= cfg.min_clearance_m:
                 break
         self.physics.place(i, x, y, heading)
+        self.wheels.reset(i)
         self._poses[i] = (x, y, heading)
         self.track_index[i] = k
         self.progress[i] = 0.0
@@ -103,14 +106,26 @@ class Simulation:
         return self.step_velocities(v, w, rngs)
 
     def step_velocities(self, v: np.ndarray, w: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
-        """One control period holding linear ``v`` and angular ``w`` (any twist, as from cmd_vel)."""
+        """One control period commanding linear ``v`` and angular ``w`` (any finite twist, as
+        from cmd_vel), within the robot's limits as the bridge applies them: the twist clamped,
+        each wheel's speed ramped at no more than the acceleration limit."""
         cfg = self.config
         v, w = np.array(v, dtype=np.float64), np.array(w, dtype=np.float64)
+        if not (np.isfinite(v).all() and np.isfinite(w).all()):
+            raise ValueError(f"a twist must be finite, got linear {v.tolist()}, angular {w.tolist()}")
         backward = v < 0
+        left, right = twist_to_wheels(v, w, cfg.drive)
+        limited = wheels_to_twist(left, right, cfg.drive)
+        self.clamped += (np.abs(limited[0] - v) > 1e-9) | (np.abs(limited[1] - w) > 1e-9)
         if cfg.noise.wheel_speed_std > 0:
             for i in range(self.num_robots):
-                v[i], w[i] = self._noisy(v[i], w[i], rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2))
-        collided = self.physics.drive(v, w, cfg.motion.period_s)
+                scale = 1 + rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2)
+                left[i] *= scale[0]
+                right[i] *= scale[1]
+        substeps = self.physics.substeps
+        left, right = self.wheels.ramp(left, right, cfg.motion.period_s / substeps, substeps)
+        collided = self.physics.drive(*wheels_to_twist(left, right, cfg.drive), cfg.motion.period_s)
+        self.wheels.reset(collided)
         poses = self.physics.poses()
         for i in np.flatnonzero(collided):
             # Touching a wall ends the step where it began: the pose then depends on geometry
@@ -133,6 +148,7 @@ class Simulation:
             "progress": self.progress.copy(),
             "episode_steps": self.episode_steps.copy(),
             "ranges": self.ranges.copy(),
+            "wheels": np.stack([self.wheels.left, self.wheels.right]),
         }
 
     def restore(self, snapshot: dict) -> None:
@@ -143,6 +159,7 @@ class Simulation:
         self.progress = np.array(snapshot["progress"], dtype=np.float64)
         self.episode_steps = np.array(snapshot["episode_steps"], dtype=np.int64)
         self.ranges = np.array(snapshot["ranges"], dtype=np.float64)
+        self.wheels.left, self.wheels.right = np.array(snapshot.get("wheels", np.zeros((2, self.num_robots))), dtype=np.float64)
 
     def advance_progress(self, poses: np.ndarray) -> np.ndarray:
         """Move each robot's place on the centre line to ``poses``; the signed metres gained."""
@@ -153,11 +170,6 @@ class Simulation:
         delta = (delta + length / 2) % length - length / 2
         self.progress += delta
         return delta
-
-    def _noisy(self, v: float, w: float, scale: np.ndarray) -> tuple[float, float]:
-        half = w * self.config.robot.wheel_base_m / 2
-        left, right = (v - half) * (1 + scale[0]), (v + half) * (1 + scale[1])
-        return (left + right) / 2, (right - left) / self.config.robot.wheel_base_m
 
     def images(self, rngs: list[np.random.Generator], robots: np.ndarray | None = None) -> np.ndarray:
         """(len(robots), H, W, 3) uint8 camera images at the current poses; all robots by default."""

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 from robot_bridge import protocol
+from robot_bridge.kinematics import wheels_to_twist
 from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys, Meta
 from robot_bridge.safety import CommandGate
@@ -61,7 +62,7 @@ class SimNode:
             "camera": protocol.CameraFrame(observation["camera"], stamp),
             "scan": protocol.Scan(observation["range"], self.config.ranges.min_m, self.config.ranges.max_m, stamp),
             "collision": protocol.Flag(collided),
-            "odom": protocol.Odometry(x, y, heading, *self._twist(), stamp),
+            "odom": protocol.Odometry(x, y, heading, *self._wheel_twist(), stamp),
             "progress": protocol.Number(progress_delta),
         }
 
@@ -114,6 +115,12 @@ class SimNode:
         state = self.gate.output()
         return state.linear, state.angular
 
+    def _wheel_twist(self) -> tuple[float, float]:
+        """What the robot's wheels do now, within its limits: the odometry's twist."""
+        wheels = self.env.sim.wheels
+        linear, angular = wheels_to_twist(wheels.left[0], wheels.right[0], self.config.drive)
+        return float(linear), float(angular)
+
     # --- simulation ---------------------------------------------------------------------
     def _step(self, meta: Meta) -> None:
         self._observation, _, collided, truncated, info = self.env.step_twist(*self._twist())
@@ -127,7 +134,8 @@ class SimNode:
         c = self.counters
         self.status.print(
             f"{'lockstep' if self.lockstep else 'real-time'} | {self.stats.steps} steps ({rate:.1f}/s), {self.stats.resets} resets | "
-            f"rejected {c.rejected}, out of order {c.out_of_order}, inbox overflow {self.inbox.overflow}"
+            f"rejected {c.rejected}, out of order {c.out_of_order}, inbox overflow {self.inbox.overflow}, "
+            f"clamped to the robot's limits {int(self.env.sim.clamped.sum())}"
             + (f", overruns {self.stats.overruns}" if not self.lockstep else "")
             + (f", watchdog stops {self.gate.watchdog_stops}" if not self.lockstep else "")
             + (" | E-STOP" if self.gate.estopped else "")

@@ -87,12 +87,13 @@ class PhysicsWorld:
         self.space.reindex_shapes_for_body(body)
 
     def drive(self, v: np.ndarray, w: np.ndarray, duration: float) -> np.ndarray:
-        """Hold each robot's linear ``v`` and angular ``w`` for ``duration``; which touched a wall."""
+        """Drive each robot ``i`` at linear ``v[k, i]`` and angular ``w[k, i]`` during substep ``k``
+        of ``duration``; which robots touched a wall (they stop there)."""
         dt = duration / self.substeps
         collided = np.zeros(len(self.bodies), bool)
-        # Off the walls, the heading at substep k is the start heading plus k * w * dt, so every
-        # substep's velocity is known up front; a robot that touches a wall stops.
-        heading = self._angles() + np.arange(self.substeps)[:, None] * dt * w
+        # Off the walls, the heading at substep k is the start heading plus the turns of the
+        # substeps before it, so every substep's velocity is known up front.
+        heading = self._angles() + dt * (np.cumsum(w, axis=0) - w)
         velocities = np.empty((self.substeps, len(self.bodies), 3))
         np.multiply(v, np.cos(heading), out=velocities[..., 0])
         np.multiply(v, np.sin(heading), out=velocities[..., 1])

@@ -253,6 +253,27 @@ def test_bridge_publishes_sensors_and_obeys_fresh_commands_only(endpoint, bridge
         session.close()
 
 
+def test_a_command_ramps_each_wheel_at_the_acceleration_limit_from_its_arrival(endpoint, bridge):
+    """The motors are set every RAMP_UPDATE_S while a wheel speeds up, as the simulator's
+    substeps do, instead of waiting for the next period to finish the change."""
+    from robot_bridge.bridge import RAMP_UPDATE_S
+
+    node, pins, _ = bridge
+    session, send = _commander(endpoint)
+    drive = node.config.drive
+    try:
+        pins[0].clear_states()
+        send("cmd_vel", protocol.Command(*ACTIONS[0]))
+        target = 0.25 / drive.full_duty_speed_m_s
+        assert wait_until(lambda: pins[0].state == pytest.approx(target), timeout=2.0)
+        duties = [state.state for state in pins[0].states]
+        largest_step = max(b - a for a, b in zip(duties, duties[1:]))
+        assert largest_step <= drive.max_acceleration_m_s2 * RAMP_UPDATE_S / drive.full_duty_speed_m_s + 1e-9
+        assert len([d for d in duties if 0 < d < target]) >= 3
+    finally:
+        session.close()
+
+
 def test_motors_stop_on_exit(endpoint, bridge):
     node, pins, stop = bridge
     session, send = _commander(endpoint)

@@ -88,6 +88,8 @@ def test_reward_far_backward_and_progress():
     _, reward, _, _, info = env.step(0)
     assert info["far"] and reward == 10.0 and info["progress_delta"] > 0.04
     _, reward, _, _, info = env.step(3)
+    assert info["far"] and reward == 9.0 and info["progress_delta"] < 0  # the wheels reverse at the acceleration limit
+    _, reward, _, _, info = env.step(3)
     assert info["far"] and reward == 9.0 and info["progress_delta"] < -0.04
     paid = RoadEnv(dataclasses.replace(SimConfig(), reward=dataclasses.replace(SimConfig().reward, progress_per_m=100.0)))
     paid.reset(seed=0)

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import shapely
 
+from robot_bridge.config import DriveConfig
+from robot_bridge.kinematics import twist_to_wheels
 from sim.camera import BODY, CameraRig
 from sim.config import CameraConfig, RobotConfig, SimConfig, TrackConfig
 from sim.core import Simulation
@@ -88,12 +90,14 @@ def test_range_sensor_limits_and_paper_value():
     [(0, 0.050, 0.0), (1, 0.070, -13.2), (2, 0.070, 13.2), (3, -0.050, 0.0)],
 )
 def test_motion_primitives_match_the_paper_within_5_percent(action, travel, turn_deg):
+    """With the wheels already at speed: from rest, the acceleration limit takes its share."""
     config = SimConfig(track=TrackConfig(name="oval"))
     sim = Simulation(config)
     pose = _straight_pose(sim.track)
     sim.physics.place(0, *pose)
     sim._poses[0] = pose
     sim.track_index[:] = sim.track.nearest_index(pose[:1], pose[1:2])
+    sim.wheels.left[:], sim.wheels.right[:] = twist_to_wheels(*sim.actions[action], config.drive)
     result = sim.step(np.array([action]), [np.random.default_rng(0)])
     after = sim.poses()[0]
     assert not result.collided[0]
@@ -104,6 +108,24 @@ def test_motion_primitives_match_the_paper_within_5_percent(action, travel, turn
     assert moved == pytest.approx(chord, rel=0.05)
     assert math.copysign(1, forward) == math.copysign(1, travel)
     assert turned == pytest.approx(turn_deg, abs=0.05 * 13.2)
+
+
+def test_from_rest_the_wheels_speed_up_at_the_acceleration_limit():
+    config = SimConfig(track=TrackConfig(name="oval"))
+    sim = Simulation(config)
+    pose = _straight_pose(sim.track)
+    sim.physics.place(0, *pose)
+    sim._poses[0] = pose
+    sim.track_index[:] = sim.track.nearest_index(pose[:1], pose[1:2])
+    sim.step(np.array([0]), [np.random.default_rng(0)])
+    moved = math.hypot(*(sim.poses()[0, :2] - pose[:2]))
+    # Each substep's speed is at most a x dt more than the one before, as the bridge's updates are.
+    v, a = 0.25, config.drive.max_acceleration_m_s2
+    dt = config.motion.period_s / sim.physics.substeps
+    ramp = sum(min(v, (k + 1) * a * dt) * dt for k in range(sim.physics.substeps))
+    assert moved == pytest.approx(ramp, rel=1e-3)
+    assert moved < 0.05 - v * dt / 2
+    assert sim.wheels.left[0] == sim.wheels.right[0] == pytest.approx(v)
 
 
 def _camera_classes(track_name, pose, camera=CameraConfig()):
@@ -152,7 +174,8 @@ def test_three_cameras_sit_side_by_side():
 def test_no_tunnelling_through_walls_even_at_high_speed():
     from robot_bridge.actions import MotionConfig
 
-    config = SimConfig(track=TrackConfig(name="oval"), motion=MotionConfig(forward_m=0.6))  # 3 m/s
+    fast_robot = DriveConfig(max_linear_m_s=3.0, full_duty_speed_m_s=3.5, max_acceleration_m_s2=100.0)
+    config = SimConfig(track=TrackConfig(name="oval"), motion=MotionConfig(forward_m=0.6), drive=fast_robot)  # 3 m/s
     sim = Simulation(config)
     rng = np.random.default_rng(0)
     for offset in np.linspace(-80, 80, 9):
@@ -168,3 +191,45 @@ def test_no_tunnelling_through_walls_even_at_high_speed():
         assert collided
         x, y, _ = sim.poses()[0]
         assert sim.track.clearance(x, y) > 0.0  # the centre never crossed the wall
+
+
+def test_no_twist_sequence_however_extreme_moves_the_robot_through_a_wall_or_out_of_the_arena():
+    """A property test over seeded random twist sequences, extreme finite values among them:
+    after every step the robot is on the road, or the step ended the episode with a collision."""
+    from sim.env import RoadEnv
+
+    env = RoadEnv(SimConfig())
+    rng = np.random.default_rng(0)
+    extremes = np.array([0.0, 1e-300, 0.05, 0.4, 2.5, 50.0, 1e6, 1e300, np.finfo(float).max])
+    radius = env.config.robot.body_radius_m
+    for episode in range(40):
+        env.reset(seed=episode)
+        for _ in range(60):
+            if rng.random() < 0.5:
+                linear, angular = rng.choice(extremes, 2) * rng.choice([-1.0, 1.0], 2)
+            else:
+                linear, angular = rng.normal(0.0, [0.5, 5.0])
+            _, _, terminated, _, info = env.step_twist(float(linear), float(angular))
+            x, y, _ = info["pose"]
+            assert 0 < x < 3 and 0 < y < 3
+            assert env.sim.track.clearance(x, y) >= (0.0 if terminated else radius - 0.01)
+            if terminated:
+                break
+
+
+@pytest.mark.parametrize("linear, angular", [(math.nan, 0.0), (0.0, math.inf), (-math.inf, 0.0)])
+def test_a_non_finite_twist_is_refused(linear, angular):
+    from sim.env import RoadEnv
+
+    env = RoadEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step_twist(linear, angular)
+
+
+def test_motion_beyond_the_robots_limits_is_refused_with_the_key_named():
+    from robot_bridge.actions import MotionConfig
+    from robot_bridge.tomlconfig import ConfigError, validate
+
+    with pytest.raises(ConfigError, match=r"sim.motion: action forward .* exceeds the robot's limits in sim.drive"):
+        validate(SimConfig(motion=MotionConfig(forward_m=0.2)), "sim")

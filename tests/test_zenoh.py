@@ -387,3 +387,56 @@ def test_training_through_a_sim_node_over_zenoh(endpoint, tmp_path):
             assert len(list(csv.DictReader(f))) >= 1
     finally:
         stop_process(node, timeout=10)
+
+
+@pytest.mark.parametrize("linear, angular", [(1e308, 0.0), (50.0, 0.0), (-1e308, 1e308), (0.3, -1e300)])
+def test_extreme_commands_are_clamped_as_the_bridge_clamps_them_and_stay_in_the_arena(endpoint, node_in_thread, linear, angular):
+    import zenoh
+
+    from robot_bridge.config import DriveConfig
+    from robot_bridge.kinematics import twist_to_wheels, wheels_to_twist
+
+    env = _connect_env(endpoint)
+    _reset_when_up(env, seed=1)
+    drive = DriveConfig()
+    expected = wheels_to_twist(*twist_to_wheels(linear, angular, drive), drive)
+    odometry = []
+    keys = protocol.Keys()
+    with open_session(SessionOptions(connect=(endpoint,))) as client:
+        client.declare_subscriber(keys.odom, lambda s: odometry.append(protocol.decode(s.payload.to_bytes(), str(s.encoding), protocol.ODOMETRY)))
+        publisher = client.declare_publisher(keys.cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED)))
+        payload = protocol.encode(protocol.Command(linear, angular))[0]
+        steps = node_in_thread.stats.steps
+        for k in range(30):
+            publisher.put(payload, attachment=protocol.pack_meta(env.sequencer.seq + 1 + k, protocol.now_ns()))
+            assert wait_until(lambda: node_in_thread.stats.steps == steps + k + 1, timeout=5)
+            x, y, _ = node_in_thread.env.sim.poses()[0]
+            assert 0 < x < 3 and 0 < y < 3 and node_in_thread.env.sim.track.clearance(x, y) > 0
+        assert wait_until(lambda: len(odometry) == 30)
+    # Once the wheels are at speed and before any wall, the odometry's twist is the clamped one.
+    assert (odometry[1].linear, odometry[1].angular) == pytest.approx(expected)
+    assert node_in_thread.env.sim.clamped[0] == 30
+    env.close()
+
+
+def test_record_reports_the_size_of_the_file_it_wrote(endpoint, tmp_path, capsys):
+    from agent.cli import main, size_text
+
+    recording = tmp_path / "small.mcap"
+    with open_session(SessionOptions(listen=(endpoint,))) as robot:
+        publisher = robot.declare_publisher("dqnbot/collision", encoding=protocol.encoding_for(protocol.BOOL))
+        sequencer = protocol.Sequencer()
+
+        def publish_until_recorded():
+            assert wait_until(lambda: publisher.matching_status.matching, timeout=20)
+            for i in range(20):
+                publisher.put(protocol.encode(protocol.Flag(True))[0], attachment=sequencer.next().attachment())
+                time.sleep(0.01)
+
+        thread = threading.Thread(target=publish_until_recorded)
+        thread.start()
+        assert main(["record", "--connect", endpoint, "-o", str(recording), "--duration", "3"]) == 0
+        thread.join()
+    size = recording.stat().st_size
+    assert f"20 messages, {size_text(size)} on disk" in capsys.readouterr().out
+    assert size_text(21_300) == "21.3 kB" and size_text(4_200_000) == "4.20 MB" and size_text(512) == "512 bytes"
