@@ -11,24 +11,46 @@ points are also taken half-way between rows so that no wall slips between two ro
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from sim.config import CameraConfig, RobotConfig
+from sim.config import AppearanceConfig, CameraConfig, RobotConfig
 from sim.track import FLOOR, LINE, WALL, Track
 
 BODY, SKY = 3, 4
-PALETTE = np.array(
-    [
-        [0, 0, 0],  # WALL: black
-        [128, 128, 128],  # FLOOR: gray
-        [255, 255, 255],  # LINE: white
-        [64, 64, 64],  # BODY: dark gray
-        [190, 210, 235],  # SKY: only seen by rays that rise over the walls
-    ],
-    dtype=np.uint8,
-)
+TEXTURED_FLOOR, TEXTURE_LEVELS = 5, 8  # a textured floor's cells are classes 5..12, one per pattern level
+NUM_CLASSES = TEXTURED_FLOOR + TEXTURE_LEVELS
 assert (WALL, FLOOR, LINE) == (0, 1, 2)
+
+
+def palette(appearance: AppearanceConfig, texture: float | None = None, shift: np.ndarray | None = None) -> np.ndarray:
+    """(NUM_CLASSES, 3) uint8: each class's colour; ``texture`` and ``shift`` (per class RGB)
+    replace the appearance's texture contrast and move the colours, for randomisation."""
+    a = appearance
+    base = np.array([a.wall_rgb, a.floor_rgb, a.line_rgb, a.body_rgb, a.sky_rgb], np.float64)
+    levels = (np.arange(TEXTURE_LEVELS) + 0.5) / TEXTURE_LEVELS * 2 - 1
+    contrast = a.texture if texture is None else texture
+    colours = np.concatenate([base, base[FLOOR] + contrast * levels[:, None]])
+    if shift is not None:
+        colours[:TEXTURED_FLOOR] += shift[:TEXTURED_FLOOR]
+        colours[TEXTURED_FLOOR:] += shift[FLOOR]
+    return np.clip(np.rint(colours), 0, 255).astype(np.uint8)
+
+
+PALETTE = palette(AppearanceConfig())  # the paper's world
+
+
+def textured_class_map(track: Track, appearance: AppearanceConfig) -> np.ndarray:
+    """The track's class map with the floor split into TEXTURE_LEVELS classes by a seeded pattern."""
+    n = track.class_map.shape[0]
+    cells = max(2, int(round(track.config.arena_m / appearance.texture_scale_m)))
+    coarse = np.random.default_rng(appearance.texture_seed).standard_normal((cells, cells)).astype(np.float32)
+    pattern = cv2.resize(coarse, (n, n), interpolation=cv2.INTER_CUBIC)
+    ranks = np.argsort(np.argsort(pattern, axis=None)).reshape(n, n)  # equal shares of each level
+    levels = (ranks * TEXTURE_LEVELS // ranks.size).astype(np.uint8)
+    return np.where(track.class_map == FLOOR, TEXTURED_FLOOR + levels, track.class_map).astype(np.uint8)
 
 
 class Camera:
@@ -37,15 +59,17 @@ class Camera:
     def __init__(self, config: CameraConfig, robot: RobotConfig, track: Track):
         self.config = config
         self.track = track
-        w, h = config.width, config.height
+        w, h = config.capture_size
         focal = (w / 2) / math.tan(math.radians(config.hfov_deg) / 2)
         u = (np.arange(w) + 0.5 - w / 2) / focal
         v = (np.arange(2 * h) / 2 + 0.5 - h / 2) / focal  # pixel centres and half-way rows
         uu, vv = np.meshgrid(u, v)  # (2H, W): right and down on the image
-        pitch, yaw = math.radians(config.pitch_deg), math.radians(config.yaw_deg)
+        pitch, yaw, roll = (math.radians(a) for a in (config.pitch_deg, config.yaw_deg, config.roll_deg))
         forward = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
         up = np.array([math.sin(pitch), 0.0, math.cos(pitch)])
         left = np.array([0.0, 1.0, 0.0])
+        # A small roll keeps image columns close enough to vertical for the tall-wall rule below.
+        left, up = math.cos(roll) * left + math.sin(roll) * up, math.cos(roll) * up - math.sin(roll) * left
         rays = forward + (-uu)[..., None] * left + (-vv)[..., None] * up
         c, s = math.cos(yaw), math.sin(yaw)
         rays = rays @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
@@ -67,46 +91,114 @@ class Camera:
         # a last sample far off the map reads as wall, so every column has one.
         columns = floor_xy[::-1].transpose(1, 0, 2)
         sentinel = np.full((w, 1, 2), 1e6)
-        self.floor_local = np.ascontiguousarray(np.concatenate([columns, sentinel], axis=1), dtype=np.float32)  # (W, 2H+1, 2)
-        self.is_body = is_body[0::2]
-        self.rising = ~descending[0::2]
-        self.any_rising = bool(self.rising.any())
         horizontal = np.hypot(dx, dy)
         rho = np.where(descending, t_floor * horizontal, np.inf)[::-1].T  # (W, 2H), nearest first
-        self.floor_rho = np.concatenate([rho, np.full((w, 1), np.inf)], axis=1)
+        self.geometry = Geometry(
+            floor_local=np.ascontiguousarray(np.concatenate([columns, sentinel], axis=1), dtype=np.float32),  # (W, 2H+1, 2)
+            is_body=is_body[0::2],
+            rising=~descending[0::2],
+            floor_rho=np.concatenate([rho, np.full((w, 1), np.inf)], axis=1),
+            rising_slope=(dz / horizontal)[0::2],
+            wall_top=np.float64(track.config.wall_height_m - cam_h),
+        )
         self.sample_index = np.arange(2 * h + 1, dtype=np.int16)
-        self.rising_slope = (dz / horizontal)[0::2]
-        self.wall_top = track.config.wall_height_m - cam_h
 
-    def render(self, poses: np.ndarray) -> np.ndarray:
-        """(N, H, W) classes seen from poses (N, 3)."""
-        samples = self.track.classes_at(self.floor_local, poses)
+    def render(self, poses: np.ndarray, class_map: np.ndarray | None = None, geometry: Geometry | None = None) -> np.ndarray:
+        """(N, H, W) classes at the capture size seen from poses (N, 3), read from ``class_map``
+        (the track's by default); ``geometry`` stacks one per pose where the robots' mounts differ."""
+        g = self.geometry if geometry is None else geometry
+        samples = self.track.classes_at(g.floor_local, poses, class_map)
         blocked = samples == WALL  # (N, W, 2H+1)
         first_wall = blocked.argmax(axis=2).astype(np.int16)
         # Walls are tall: a sample is hidden if it, or anything nearer in its column, is wall.
         np.copyto(samples, WALL, where=self.sample_index >= first_wall[..., None])
         out = samples[:, :, -2::-2].transpose(0, 2, 1).copy()  # pixel centres, image order: (N, H, W)
-        np.copyto(out, BODY, where=self.is_body)
-        if self.any_rising:
-            nearest_wall = np.where(blocked, self.floor_rho, np.inf).min(axis=2)  # (N, W)
-            rising_z = nearest_wall[:, None, :] * self.rising_slope
-            sky = self.rising & ~(rising_z < self.wall_top)
+        np.copyto(out, BODY, where=g.is_body)
+        if g.rising.any():
+            nearest_wall = np.where(blocked, g.floor_rho, np.inf).min(axis=2)  # (N, W)
+            rising_z = nearest_wall[:, None, :] * g.rising_slope
+            sky = g.rising & ~(rising_z < np.reshape(g.wall_top, (-1, 1, 1)))
             out[sky] = SKY
-            out[self.rising & ~sky] = WALL
+            out[g.rising & ~sky] = WALL
         return out
 
 
+@dataclass
+class Geometry:
+    """What a camera's pixels see in the robot's frame, for one mount or stacked for N robots."""
+
+    floor_local: np.ndarray  # (W, 2H+1, 2) float32 floor points, column by column, nearest first
+    is_body: np.ndarray  # (H, W) pixels that see the robot's own body
+    rising: np.ndarray  # (H, W) rays that never meet the floor
+    floor_rho: np.ndarray  # (W, 2H+1) horizontal distance to each floor point
+    rising_slope: np.ndarray  # (H, W) rise per metre of the rising rays
+    wall_top: np.ndarray  # the walls' top above the camera, m
+
+    def stacked(self, num_robots: int) -> Geometry:
+        return Geometry(**{name: np.repeat(np.asarray(value)[None], num_robots, axis=0) for name, value in self.__dict__.items()})
+
+    def set(self, robot: int, other: Geometry) -> None:
+        for name, value in other.__dict__.items():
+            getattr(self, name)[robot] = value
+
+    def take(self, robots: np.ndarray) -> Geometry:
+        return Geometry(**{name: value[robots] for name, value in self.__dict__.items()})
+
+
 class CameraRig:
-    """All of a robot's cameras, side by side in one RGB image, left to right as configured."""
+    """All of a robot's cameras, side by side in one RGB image, left to right as configured.
 
-    def __init__(self, cameras: tuple[CameraConfig, ...], robot: RobotConfig, track: Track):
+    Every robot sees through the configured cameras unless ``mount`` gave it cameras of its
+    own (a randomised mount), and in the appearance's colours unless ``paint`` gave it its own."""
+
+    def __init__(self, cameras: tuple[CameraConfig, ...], robot: RobotConfig, track: Track,
+                 appearance: AppearanceConfig = AppearanceConfig(), textured: bool = False, num_robots: int = 1):  # fmt: skip
+        self.robot, self.track, self.num_robots = robot, track, num_robots
         self.cameras = [Camera(c, robot, track) for c in cameras]
+        self.mounts: list[Geometry] | None = None  # per camera, every robot's geometry stacked, once one is mounted
+        self.mounted = np.zeros(num_robots, bool)
+        self.class_map = textured_class_map(track, appearance) if textured or appearance.texture > 0 else None
+        self.palette = palette(appearance)
+        self.palettes: np.ndarray | None = None  # (num_robots, NUM_CLASSES, 3), once a robot is painted
 
-    def classes(self, poses: np.ndarray) -> np.ndarray:
-        """(N, H, W) classes, the cameras side by side, seen from poses (N, 3)."""
-        views = [camera.render(poses) for camera in self.cameras]
+    def mount(self, robot: int, cameras: list[CameraConfig] | None) -> None:
+        """Robot ``robot`` sees through ``cameras`` from now on (None: the configured ones again)."""
+        if self.mounts is None:
+            if cameras is None:
+                return
+            self.mounts = [camera.geometry.stacked(self.num_robots) for camera in self.cameras]
+        for stack, shared, config in zip(self.mounts, self.cameras, cameras or [None] * len(self.cameras)):
+            stack.set(robot, shared.geometry if config is None else Camera(config, self.robot, self.track).geometry)
+        self.mounted[robot] = cameras is not None
+
+    def paint(self, robot: int, colours: np.ndarray) -> None:
+        if self.palettes is None:
+            self.palettes = np.repeat(self.palette[None], self.num_robots, axis=0)
+        self.palettes[robot] = colours
+
+    def _views(self, poses: np.ndarray, robots: np.ndarray) -> list[np.ndarray]:
+        """Per camera, (N, H, W) classes at its capture size, each robot through its own mount."""
+        if self.mounts is None or not self.mounted[robots].any():
+            return [camera.render(poses, self.class_map) for camera in self.cameras]
+        return [camera.render(poses, self.class_map, stack.take(robots)) for camera, stack in zip(self.cameras, self.mounts)]
+
+    def classes(self, poses: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
+        """(N, H, W) classes at the capture size, the cameras side by side, seen from poses (N, 3)."""
+        views = self._views(poses, np.arange(len(poses)) if robots is None else np.asarray(robots))
         return views[0] if len(views) == 1 else np.concatenate(views, axis=2)
 
-    def render(self, poses: np.ndarray) -> np.ndarray:
-        """(N, H, W, 3) uint8 RGB seen from poses (N, 3)."""
-        return np.take(PALETTE, self.classes(poses), axis=0)
+    def render(self, poses: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
+        """(N, H, W, 3) uint8 RGB of robots ``robots`` (0..N-1 by default) at poses (N, 3), each
+        camera's capture shrunk to its observation size as the robot bridge shrinks real frames."""
+        robots = np.arange(len(poses)) if robots is None else np.asarray(robots)
+        images = []
+        for camera, view in zip(self.cameras, self._views(poses, robots)):
+            if self.palettes is None:
+                rgb = np.take(self.palette, view, axis=0)
+            else:  # each robot's classes index its own palette
+                rgb = np.take(self.palettes.reshape(-1, 3), view + (robots * NUM_CLASSES).astype(np.intp)[:, None, None], axis=0)
+            size = (camera.config.width, camera.config.height)
+            if camera.config.capture_size != size:
+                rgb = np.stack([cv2.resize(one, size, interpolation=cv2.INTER_AREA) for one in rgb])
+            images.append(rgb)
+        return images[0] if len(images) == 1 else np.concatenate(images, axis=2)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 
 from robot_bridge.actions import ACTION_NAMES, MotionConfig
 from robot_bridge.config import DriveConfig
@@ -61,24 +62,69 @@ class RangeConfig:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """A pinhole camera on a mast above the robot, pitched down; yaw 0 looks forward."""
+    """A pinhole camera on a mast above the robot (REP 103 axes: x forward, y left, z up).
+
+    It sits ``height_m`` above the floor and ``forward_m`` ahead of the robot's centre, pitched
+    down by ``pitch_deg``, turned left by ``yaw_deg`` and rolled by ``roll_deg`` about its
+    optical axis (clockwise as the camera sees it). It captures ``capture_width`` x
+    ``capture_height`` pixels (0: the observation size), which are shrunk to ``width`` x
+    ``height`` with INTER_AREA, as the robot bridge shrinks real frames.
+    """
 
     name: str = "front"
     yaw_deg: float = 0.0
     height_m: float = 0.20
     forward_m: float = 0.0
     pitch_deg: float = 30.0
+    roll_deg: float = 0.0
     hfov_deg: float = 70.0
     width: int = 50
     height: int = 30
+    capture_width: int = 0
+    capture_height: int = 0
 
     def validate(self, path: str) -> None:
         check(bool(self.name), f"{path}.name", "must not be empty")
         check(0 < self.hfov_deg < 170, f"{path}.hfov_deg", f"must be in (0, 170), got {self.hfov_deg}")
         check(-90 < self.pitch_deg < 90, f"{path}.pitch_deg", f"must be in (-90, 90), got {self.pitch_deg}")
+        check(-45 <= self.roll_deg <= 45, f"{path}.roll_deg", f"must be in [-45, 45], got {self.roll_deg}")
         check(self.height_m > 0, f"{path}.height_m", f"must be positive, got {self.height_m}")
         check(self.width >= 1, f"{path}.width", f"must be at least 1, got {self.width}")
         check(self.height >= 1, f"{path}.height", f"must be at least 1, got {self.height}")
+        check((self.capture_width == 0) == (self.capture_height == 0), f"{path}.capture_width", "set both capture_width and capture_height, or neither")
+        check(self.capture_width >= 0 and self.capture_height >= 0, f"{path}.capture_width", "capture sizes must be zero (the observation size) or positive")
+
+    @property
+    def capture_size(self) -> tuple[int, int]:
+        """(width, height) of the rendered frame, before it is shrunk to the observation."""
+        return (self.capture_width, self.capture_height) if self.capture_width else (self.width, self.height)
+
+
+def _rgb(path: str, value: tuple[int, int, int]) -> None:
+    check(all(0 <= c <= 255 for c in value), path, f"each of R, G, B must be in [0, 255], got {list(value)}")
+
+
+@dataclass(frozen=True)
+class AppearanceConfig:
+    """What the camera sees: each surface's colour (RGB, 0-255) and an optional floor texture.
+
+    ``texture`` is the contrast (gray levels either side of the floor colour) of a seeded
+    pattern of blotches about ``texture_scale_m`` across, as a concrete or wooden floor has."""
+
+    wall_rgb: tuple[int, int, int] = (0, 0, 0)
+    floor_rgb: tuple[int, int, int] = (128, 128, 128)
+    line_rgb: tuple[int, int, int] = (255, 255, 255)
+    body_rgb: tuple[int, int, int] = (64, 64, 64)
+    sky_rgb: tuple[int, int, int] = (190, 210, 235)  # only seen by rays that rise over the walls
+    texture: float = 0.0
+    texture_scale_m: float = 0.05
+    texture_seed: int = 0
+
+    def validate(self, path: str) -> None:
+        for name in ("wall_rgb", "floor_rgb", "line_rgb", "body_rgb", "sky_rgb"):
+            _rgb(f"{path}.{name}", getattr(self, name))
+        check(0 <= self.texture <= 128, f"{path}.texture", f"must be in [0, 128], got {self.texture}")
+        check(self.texture_scale_m > 0, f"{path}.texture_scale_m", f"must be positive, got {self.texture_scale_m}")
 
 
 @dataclass(frozen=True)
@@ -122,6 +168,76 @@ class RestartConfig:
 
 
 @dataclass(frozen=True)
+class RandomizationConfig:
+    """Ranges drawn per episode; ``(x, x)`` is a constant, the identity (the defaults) is off."""
+
+    # what the camera's exposure and lens do to the image
+    brightness: tuple[float, float] = (1.0, 1.0)  # gain on every pixel
+    contrast: tuple[float, float] = (1.0, 1.0)  # gain on each pixel's distance from mid-gray
+    gamma: tuple[float, float] = (1.0, 1.0)  # out = 255 (in / 255) ** gamma
+    channel_gain: tuple[float, float] = (1.0, 1.0)  # each of R, G, B on its own: white balance
+    noise_std: tuple[float, float] = (0.0, 0.0)  # gray levels; fresh noise every frame
+    blur_px: tuple[float, float] = (0.0, 0.0)  # gaussian sigma in observation pixels
+    vignette: tuple[float, float] = (0.0, 0.0)  # fraction of light lost in the image's corners
+    # what the world looks like
+    colour_shift: tuple[float, float] = (0.0, 0.0)  # each surface's R, G, B moved by up to this many levels
+    texture: tuple[float, float] = (0.0, 0.0)  # contrast of a floor pattern, gray levels either side
+    # how the camera is mounted: added to each camera's configured pose
+    camera_height_m: tuple[float, float] = (0.0, 0.0)
+    camera_forward_m: tuple[float, float] = (0.0, 0.0)
+    camera_pitch_deg: tuple[float, float] = (0.0, 0.0)
+    camera_yaw_deg: tuple[float, float] = (0.0, 0.0)
+    camera_roll_deg: tuple[float, float] = (0.0, 0.0)
+    hfov_scale: tuple[float, float] = (1.0, 1.0)
+    # how the motors, the link and the sensors behave
+    wheel_gain: tuple[float, float] = (1.0, 1.0)  # each wheel's speed multiplier
+    wheel_bias_m_s: tuple[float, float] = (0.0, 0.0)  # each wheel's offset while it turns
+    action_delay_steps: tuple[int, int] = (0, 0)  # control periods between a command and its effect
+    frame_repeat: tuple[float, float] = (0.0, 0.0)  # probability that a step delivers the previous frame again
+    range_noise_m: tuple[float, float] = (0.0, 0.0)
+    range_dropout: tuple[float, float] = (0.0, 0.0)  # probability that a beam reads nothing
+
+    LIMITS = {  # what each range may span: beyond, the simulated robot would be a different robot
+        "brightness": (0.05, 10.0), "contrast": (0.0, 5.0), "gamma": (0.1, 10.0), "channel_gain": (0.0, 5.0),
+        "noise_std": (0.0, 128.0), "blur_px": (0.0, 10.0), "vignette": (0.0, 1.0), "colour_shift": (0.0, 255.0),
+        "texture": (0.0, 128.0), "camera_height_m": (-1.0, 1.0), "camera_forward_m": (-0.5, 0.5),
+        "camera_pitch_deg": (-60.0, 60.0), "camera_yaw_deg": (-90.0, 90.0), "camera_roll_deg": (-45.0, 45.0),
+        "hfov_scale": (0.2, 2.0), "wheel_gain": (0.0, 3.0), "wheel_bias_m_s": (-0.5, 0.5),
+        "action_delay_steps": (0, 10), "frame_repeat": (0.0, 1.0), "range_noise_m": (0.0, 1.0), "range_dropout": (0.0, 1.0),
+    }  # fmt: skip
+
+    def validate(self, path: str) -> None:
+        for name, (lowest, highest) in self.LIMITS.items():
+            low, high = getattr(self, name)
+            check(low <= high, f"{path}.{name}", f"the range's low end must not exceed its high end, got [{low}, {high}]")
+            check(lowest <= low and high <= highest, f"{path}.{name}", f"must lie within [{lowest}, {highest}], got [{low}, {high}]")
+
+    @property
+    def enabled(self) -> bool:
+        return any(getattr(self, f.name) != f.default for f in fields(self))
+
+    @property
+    def moves_cameras(self) -> bool:
+        return any(getattr(self, name) != getattr(RandomizationConfig, name) for name in CAMERA_KEYS)
+
+    def narrowed(self, scale: float) -> RandomizationConfig:
+        """Every range shrunk towards its identity by ``scale`` (1: as configured, 0: off)."""
+        if scale >= 1.0:
+            return self
+        out = {}
+        for f in fields(self):
+            identity = f.default[0]
+            low, high = getattr(self, f.name)
+            out[f.name] = (identity + scale * (low - identity), identity + scale * (high - identity))
+            if f.name == "action_delay_steps":
+                out[f.name] = (int(math.floor(out[f.name][0])), int(math.floor(out[f.name][1])))
+        return RandomizationConfig(**out)
+
+
+CAMERA_KEYS = ("camera_height_m", "camera_forward_m", "camera_pitch_deg", "camera_yaw_deg", "camera_roll_deg", "hfov_scale")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -129,6 +245,8 @@ class SimConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)  # the robot's limits: robot.toml's [drive] table
     ranges: RangeConfig = field(default_factory=RangeConfig)
     cameras: tuple[CameraConfig, ...] = (CameraConfig(),)
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     restart: RestartConfig = field(default_factory=RestartConfig)

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels, wheels_to_twist
-from sim.camera import CameraRig
+from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import RewardConfig, SimConfig
+from sim.randomization import Conditions, ImageEffects, draw, exposed, moved_camera
 from sim.physics import PhysicsWorld, substeps_for
 from sim.sensors import RangeSensors
 from sim.track import build_track
@@ -53,7 +54,18 @@ class Simulation:
         self.wheels = SlewLimiter(config.drive, (num_robots,))  # the wheels' speeds, m/s
         self.clamped = np.zeros(num_robots, np.int64)  # commands the robot's limits changed, per robot
         self._poses = np.zeros((num_robots, 3))
-        self.cameras = CameraRig(config.cameras, config.robot, self.track)
+        randomization = config.randomization
+        self.cameras = CameraRig(config.cameras, config.robot, self.track, config.appearance, randomization.texture[1] > 0, num_robots)
+        # Domain randomisation: each robot's conditions for its episode, drawn at its restarts
+        # from a generator of its own (see sim.randomization), narrowed by randomization_scale.
+        self.randomization_scale = 1.0
+        self.conditions = [Conditions() for _ in range(num_robots)]
+        self._condition_rngs: list[np.random.Generator | None] = [None] * num_robots
+        self._effects = ImageEffects(config.image_shape)
+        self._wheel_gain, self._wheel_bias = np.ones((num_robots, 2)), np.zeros((num_robots, 2))
+        self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
+        self._last_images = np.zeros((num_robots, *config.image_shape), np.uint8)
+        self._has_last_image = np.zeros(num_robots, bool)
         self.range_sensors = RangeSensors(config.ranges, config.robot, self.track)
         self.range_angles = self.range_sensors.angles
         self.track_index = np.zeros(num_robots, np.intp)
@@ -69,8 +81,11 @@ class Simulation:
         """(N, 3): x, y, heading of every robot (a view; copy to keep)."""
         return self._poses
 
-    def restart(self, i: int, rng: np.random.Generator) -> None:
-        """Put robot ``i`` near the centre line, facing along it, far from the walls."""
+    def restart(self, i: int, rng: np.random.Generator, seed: int | None = None) -> None:
+        """Put robot ``i`` near the centre line, facing along it, far from the walls, in new
+        conditions when randomisation is on; ``seed`` starts its conditions' sequence over."""
+        if self.config.randomization.enabled:
+            self._draw_conditions(i, rng, seed)
         cfg, track = self.config.restart, self.track
         while True:
             k = int(self._restart_indices[rng.integers(len(self._restart_indices))])
@@ -87,17 +102,44 @@ class Simulation:
         self.track_index[i] = k
         self.progress[i] = 0.0
         self.episode_steps[i] = 0
+        self._commands[i] = 0.0
+        self._has_last_image[i] = False
         self.ranges[i] = self._read_ranges(np.array([i]), {i: rng})[0]
+
+    def _draw_conditions(self, i: int, rng: np.random.Generator, seed: int | None) -> None:
+        if seed is not None:
+            self._condition_rngs[i] = np.random.default_rng([seed, 0x5EED])
+        elif self._condition_rngs[i] is None:
+            self._condition_rngs[i] = np.random.default_rng(int(rng.integers(2**63)))
+        randomization = self.config.randomization.narrowed(self.randomization_scale)
+        self.set_conditions(i, draw(randomization, self._condition_rngs[i], NUM_CLASSES))
+
+    def set_conditions(self, i: int, conditions: Conditions) -> None:
+        """Robot ``i`` drives in ``conditions`` from now on (a robustness test sets them itself)."""
+        self.conditions[i] = conditions
+        self._wheel_gain[i], self._wheel_bias[i] = conditions.wheel_gain, conditions.wheel_bias_m_s
+        self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
+        if conditions.colour_shift.size or conditions.texture or conditions.exposure or self.cameras.palettes is not None:
+            shift = conditions.colour_shift if conditions.colour_shift.size else None
+            colours = palette(self.config.appearance, self.config.appearance.texture + conditions.texture, shift)
+            self.cameras.paint(i, exposed(colours, conditions))
+        if conditions.action_delay_steps >= self._commands.shape[1]:
+            grown = np.zeros((self.num_robots, conditions.action_delay_steps + 1, 2))
+            grown[:, : self._commands.shape[1]] = self._commands
+            self._commands = grown
 
     def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
         """(len(robots), count) metres from the body's edge to the nearest wall along each sensor."""
         ranges = self.range_sensors.read(self.poses()[robots])
-        std, cfg = self.config.noise.range_std_m, self.config.ranges
-        if std > 0:
-            for k, i in enumerate(robots):
+        cfg = self.config.ranges
+        for k, i in enumerate(robots):
+            std = self.config.noise.range_std_m + self.conditions[i].range_noise_m
+            if std > 0:
                 finite = np.isfinite(ranges[k])
                 ranges[k, finite] = np.maximum(ranges[k, finite] + rngs[i].normal(0.0, std, int(finite.sum())), cfg.min_m)
-            ranges[ranges > cfg.max_m] = np.inf
+            if self.conditions[i].range_dropout > 0:
+                ranges[k, rngs[i].random(cfg.count) < self.conditions[i].range_dropout] = np.inf
+        ranges[ranges > cfg.max_m] = np.inf
         return ranges
 
     def step(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
@@ -114,6 +156,11 @@ class Simulation:
         if not (np.isfinite(v).all() and np.isfinite(w).all()):
             raise ValueError(f"a twist must be finite, got linear {v.tolist()}, angular {w.tolist()}")
         backward = v < 0
+        if self._commands.shape[1] > 1:  # action delay: robot i executes the command of delay_i periods ago
+            self._commands = np.roll(self._commands, 1, axis=1)
+            self._commands[:, 0, 0], self._commands[:, 0, 1] = v, w
+            delays = np.array([c.action_delay_steps for c in self.conditions])
+            v, w = self._commands[np.arange(self.num_robots), delays].T
         left, right = twist_to_wheels(v, w, cfg.drive)
         limited = wheels_to_twist(left, right, cfg.drive)
         self.clamped += (np.abs(limited[0] - v) > 1e-9) | (np.abs(limited[1] - w) > 1e-9)
@@ -122,6 +169,9 @@ class Simulation:
                 scale = 1 + rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2)
                 left[i] *= scale[0]
                 right[i] *= scale[1]
+        gain, bias = self._wheel_gain, self._wheel_bias
+        left = np.where(left != 0, left * gain[:, 0] + bias[:, 0], 0.0)
+        right = np.where(right != 0, right * gain[:, 1] + bias[:, 1], 0.0)
         substeps = self.physics.substeps
         left, right = self.wheels.ramp(left, right, cfg.motion.period_s / substeps, substeps)
         collided = self.physics.drive(*wheels_to_twist(left, right, cfg.drive), cfg.motion.period_s)
@@ -149,6 +199,11 @@ class Simulation:
             "episode_steps": self.episode_steps.copy(),
             "ranges": self.ranges.copy(),
             "wheels": np.stack([self.wheels.left, self.wheels.right]),
+            "conditions": [c.as_dict() for c in self.conditions],
+            "condition_rngs": [None if r is None else r.bit_generator.state for r in self._condition_rngs],
+            "commands": self._commands.copy(),
+            "last_images": self._last_images.copy(),
+            "has_last_image": self._has_last_image.copy(),
         }
 
     def restore(self, snapshot: dict) -> None:
@@ -160,6 +215,16 @@ class Simulation:
         self.episode_steps = np.array(snapshot["episode_steps"], dtype=np.int64)
         self.ranges = np.array(snapshot["ranges"], dtype=np.float64)
         self.wheels.left, self.wheels.right = np.array(snapshot.get("wheels", np.zeros((2, self.num_robots))), dtype=np.float64)
+        if "conditions" in snapshot:  # snapshots from before randomisation have none
+            for i, conditions in enumerate(snapshot["conditions"]):
+                self.set_conditions(i, Conditions.from_dict(conditions))
+            for i, state in enumerate(snapshot["condition_rngs"]):
+                self._condition_rngs[i] = None if state is None else np.random.default_rng()
+                if state is not None:
+                    self._condition_rngs[i].bit_generator.state = state
+            self._commands = np.array(snapshot["commands"], dtype=np.float64)
+            self._last_images = np.array(snapshot["last_images"], dtype=np.uint8)
+            self._has_last_image = np.array(snapshot["has_last_image"], dtype=bool)
 
     def advance_progress(self, poses: np.ndarray) -> np.ndarray:
         """Move each robot's place on the centre line to ``poses``; the signed metres gained."""
@@ -175,12 +240,14 @@ class Simulation:
         """(len(robots), H, W, 3) uint8 camera images at the current poses; all robots by default."""
         robots = np.arange(self.num_robots) if robots is None else robots
         poses = self.poses()[robots]
-        images = self.cameras.render(poses)
-        std = self.config.noise.pixel_std
-        if std > 0:
-            for k, i in enumerate(robots):
-                noisy = images[k] + rngs[i].normal(0.0, std, images[k].shape)
-                images[k] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        images = self.cameras.render(poses, robots)
+        conditions = [self.conditions[i] for i in robots.tolist()]
+        self._effects(images, conditions, [rngs[i] for i in robots.tolist()], self.config.noise.pixel_std)
+        for k, (i, c) in enumerate(zip(robots.tolist(), conditions)):
+            if c.frame_repeat > 0 and self._has_last_image[i] and rngs[i].random() < c.frame_repeat:
+                images[k] = self._last_images[i]  # a dropped frame: the robot gets the previous one again
+        self._last_images[robots] = images
+        self._has_last_image[robots] = True
         return images
 
     def info(self, i: int, result: StepResult | None = None) -> dict:

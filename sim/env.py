@@ -68,7 +68,7 @@ class RoadEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self.sim.restart(0, self.np_random)
+        self.sim.restart(0, self.np_random, seed)
         self._trail = [self.sim.poses()[0].copy()]
         return self._observation(), self.sim.info(0)
 

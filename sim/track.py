@@ -113,17 +113,20 @@ class Track:
         return affines
 
     def _pixels(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """Robot-frame points (rows, cols, 2) for each pose (N, 3), as map pixels (N*rows, cols, 2)."""
-        rows, cols = points.shape[:2]
+        """Robot-frame points (rows, cols, 2), or (N, rows, cols, 2) one set per pose, for each
+        pose (N, 3), as map pixels (N*rows, cols, 2)."""
+        rows, cols = points.shape[-3:-1]
         out = np.empty((len(poses), rows, cols, 2), np.float32)
         for i, affine in enumerate(self.map_transforms(poses)):
-            cv2.transform(points, affine, dst=out[i])
+            cv2.transform(points if points.ndim == 3 else points[i], affine, dst=out[i])
         return out.reshape(len(poses) * rows, cols, 2)
 
-    def classes_at(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """Class (N, rows, cols) of robot-frame points (rows, cols, 2) for each pose; off the map is WALL."""
-        classes = cv2.remap(self.class_map, self._pixels(points, poses), None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=WALL)
-        return classes.reshape(len(poses), *points.shape[:2])
+    def classes_at(self, points: np.ndarray, poses: np.ndarray, class_map: np.ndarray | None = None) -> np.ndarray:
+        """Class (N, rows, cols) of robot-frame points (rows, cols, 2) for each pose, read from
+        ``class_map`` (this track's by default); off the map is WALL."""
+        class_map = self.class_map if class_map is None else class_map
+        classes = cv2.remap(class_map, self._pixels(points, poses), None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=WALL)
+        return classes.reshape(len(poses), *points.shape[-3:-1])
 
     def distances_at(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Signed distance (bilinear), (N, rows, cols), of robot-frame points for each pose; -1 off the map."""

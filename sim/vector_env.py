@@ -47,13 +47,14 @@ class VectorRoadEnv(gym.vector.VectorEnv):
         }
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        seeds: list[int | None] = [None] * self.num_envs
         if seed is not None:
             seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}")
             self.rngs = [seeding.np_random(s)[0] for s in seeds]
         for i in range(self.num_envs):
-            self.sim.restart(i, self.rngs[i])
+            self.sim.restart(i, self.rngs[i], seeds[i])
         return self._observations(), self._infos()
 
     def get_state(self) -> dict:

@@ -1,0 +1,180 @@
+"""Domain randomisation: what a real robot varies, drawn per episode from configured ranges.
+
+Each parameter is a range ``(low, high)``, drawn uniformly once per episode for each robot
+(pixel noise, dropped frames and range dropouts then act per step at the drawn strength). The
+default of every range is the identity, so randomisation is off unless a range is widened.
+
+A robot's episodes draw their conditions from a generator of their own, seeded with the
+episode's seed: the conditions of a seeded run's n-th episode are fixed, however long the
+episodes before it lasted, so an evaluation scores the same set of conditions every time.
+``scale`` (0..1) narrows every range towards its identity, for curricula that widen them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from sim.config import CAMERA_KEYS, CameraConfig, RandomizationConfig
+
+
+
+
+@dataclass
+class Conditions:
+    """One robot's draw for one episode."""
+
+    brightness: float = 1.0
+    contrast: float = 1.0
+    gamma: float = 1.0
+    channel_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    noise_std: float = 0.0
+    blur_px: float = 0.0
+    vignette: float = 0.0
+    colour_shift: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # per class, added to the palette
+    texture: float = 0.0
+    camera_offsets: dict = field(default_factory=dict)  # CAMERA_KEYS -> value
+    wheel_gain: np.ndarray = field(default_factory=lambda: np.ones(2))
+    wheel_bias_m_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    action_delay_steps: int = 0
+    frame_repeat: float = 0.0
+    range_noise_m: float = 0.0
+    range_dropout: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {name: (value.tolist() if isinstance(value, np.ndarray) else value) for name, value in self.__dict__.items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Conditions:
+        arrays = {"channel_gain": (3,), "colour_shift": (-1, 3), "wheel_gain": (2,), "wheel_bias_m_s": (2,)}
+        return cls(**{k: (np.array(v, np.float64).reshape(arrays[k]) if k in arrays else v) for k, v in data.items()})
+
+    @property
+    def exposure(self) -> bool:
+        """Whether the camera's response differs from the identity."""
+        return (self.brightness, self.contrast, self.gamma) != (1.0, 1.0, 1.0) or bool((self.channel_gain != 1.0).any())
+
+
+def draw(config: RandomizationConfig, rng: np.random.Generator, num_classes: int) -> Conditions:
+    """One episode's conditions; draws in a fixed order, so a seed fixes them."""
+
+    def uniform(name: str, size=None):
+        low, high = getattr(config, name)
+        return rng.uniform(low, high, size)
+
+    shift = uniform("colour_shift")
+    return Conditions(
+        brightness=float(uniform("brightness")),
+        contrast=float(uniform("contrast")),
+        gamma=float(uniform("gamma")),
+        channel_gain=uniform("channel_gain", 3),
+        noise_std=float(uniform("noise_std")),
+        blur_px=float(uniform("blur_px")),
+        vignette=float(uniform("vignette")),
+        colour_shift=rng.uniform(-shift, shift, (num_classes, 3)) if config.colour_shift[1] > 0 else np.zeros((0, 3)),
+        texture=float(uniform("texture")),
+        camera_offsets={name: float(uniform(name)) for name in CAMERA_KEYS} if config.moves_cameras else {},
+        wheel_gain=uniform("wheel_gain", 2),
+        wheel_bias_m_s=uniform("wheel_bias_m_s", 2),
+        action_delay_steps=int(rng.integers(config.action_delay_steps[0], config.action_delay_steps[1] + 1)),
+        frame_repeat=float(uniform("frame_repeat")),
+        range_noise_m=float(uniform("range_noise_m")),
+        range_dropout=float(uniform("range_dropout")),
+    )
+
+
+def moved_camera(camera: CameraConfig, conditions: Conditions) -> CameraConfig:
+    """``camera`` as mounted in this episode."""
+    o = conditions.camera_offsets
+    return replace(
+        camera,
+        height_m=max(0.01, camera.height_m + o["camera_height_m"]),
+        forward_m=camera.forward_m + o["camera_forward_m"],
+        pitch_deg=camera.pitch_deg + o["camera_pitch_deg"],
+        yaw_deg=camera.yaw_deg + o["camera_yaw_deg"],
+        roll_deg=camera.roll_deg + o["camera_roll_deg"],
+        hfov_deg=min(169.0, camera.hfov_deg * o["hfov_scale"]),
+    )
+
+
+def exposed(colours: np.ndarray, c: Conditions) -> np.ndarray:
+    """Colours (..., 3) uint8 as a camera in conditions ``c`` renders them: gain, white balance,
+    contrast about mid-gray and gamma, each a function of the colour alone (so it is applied
+    to the palette, not to every pixel)."""
+    out = colours.astype(np.float64) * (c.brightness * c.channel_gain)
+    out = (out - 128.0) * c.contrast + 128.0
+    out = 255.0 * np.power(np.clip(out, 0.0, 255.0) / 255.0, c.gamma)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+@lru_cache(maxsize=2)
+def _noise_bank(size: int) -> np.ndarray:
+    bank = np.random.default_rng(0x401CE).standard_normal(size, dtype=np.float32)
+    bank.setflags(write=False)
+    return bank
+
+
+class ImageEffects:
+    """What the lens and the sensor do to a whole frame: vignette, blur and noise, applied to
+    a rendered (H, W, 3) uint8 image."""
+
+    def __init__(self, shape: tuple[int, int, int]):
+        h, w = shape[:2]
+        yy, xx = np.mgrid[0:h, 0:w]
+        radius2 = ((xx + 0.5 - w / 2) / (w / 2)) ** 2 + ((yy + 0.5 - h / 2) / (h / 2)) ** 2
+        self.corner_falloff = (radius2 / 2.0).astype(np.float32)[..., None]  # 0 at the centre, 1 in the corners
+        # Each frame's noise is a window of one fixed gaussian sequence at a random offset: one
+        # draw per frame instead of one per pixel, and no two frames alike.
+        self.frame_size = h * w * shape[2]
+        self.noise_bank = _noise_bank(max(1 << 20, 64 * self.frame_size))
+
+    def __call__(self, images: np.ndarray, conditions: list[Conditions], rngs: list[np.random.Generator], extra_noise_std: float = 0.0) -> None:
+        """Apply each robot's effects to its image in ``images`` (N, H, W, 3) uint8, in place;
+        robot k's noise comes from ``rngs[k]``."""
+        noise = np.array([c.noise_std for c in conditions]) + extra_noise_std
+        vignette = np.array([c.vignette for c in conditions], np.float32)
+        blur = np.array([c.blur_px for c in conditions])
+        changed = (noise > 0) | (vignette > 0) | (blur > 0.05)
+        if not changed.any():
+            return
+        which = np.flatnonzero(changed)
+        out = images[which].astype(np.float32)
+        out *= 1.0 - vignette[which, None, None, None] * self.corner_falloff
+        for k, i in enumerate(which):
+            if blur[i] > 0.05:
+                out[k] = cv2.GaussianBlur(out[k], (0, 0), blur[i], borderType=cv2.BORDER_REFLECT)
+            if noise[i] > 0:
+                start = int(rngs[i].integers(len(self.noise_bank) - self.frame_size))
+                out[k] += np.float32(noise[i]) * self.noise_bank[start : start + self.frame_size].reshape(out.shape[1:])
+        np.rint(out, out=out)
+        images[which] = np.clip(out, 0, 255).astype(np.uint8)
+
+
+# The robust preset's ranges: at least as wide as gym-duckietown's, donkeycar's and Tobin et
+# al.'s (docs/sim-to-real.md has the table), wider where the shipped fast policy failed.
+ROBUST_RANGES: dict = {
+    "brightness": [0.5, 3.0],  # donkeycar x0.5-3.0 (duckietown light x0.7-1.3)
+    "contrast": [0.5, 1.5],  # fast.onnx failed at x0.6
+    "gamma": [0.6, 1.7],  # fast.onnx failed at 1.6
+    "channel_gain": [0.8, 1.2],
+    "noise_std": [0.0, 12.0],
+    "blur_px": [0.0, 1.0],  # donkeycar sigma 0-3 at 160x120, about 0-1 at 50x30
+    "vignette": [0.0, 0.5],
+    "colour_shift": [0.0, 60.0],  # keeps wall < floor < line in gray for the paper's colours
+    "texture": [0.0, 30.0],
+    "camera_height_m": [-0.035, 0.035],  # duckietown x0.92-1.08; fast.onnx failed 3 cm lower
+    "camera_forward_m": [-0.02, 0.02],
+    "camera_pitch_deg": [-7.0, 7.0],  # duckietown x0.8-1.2 of 30 deg; fast.onnx failed at 25
+    "camera_yaw_deg": [-6.0, 6.0],  # Tobin +-0.1 rad; fast.onnx failed at 4 deg
+    "camera_roll_deg": [-5.0, 5.0],
+    "hfov_scale": [0.8, 1.2],  # duckietown x0.8-1.2
+    "wheel_gain": [0.9, 1.1],  # duckietown wheel distance x0.9-1.1, trim N(0, 0.02)
+    "wheel_bias_m_s": [-0.01, 0.01],
+    "action_delay_steps": [0, 1],  # Kalapos et al.: 0.2-0.5 of a step
+    "frame_repeat": [0.0, 0.1],
+    "range_noise_m": [0.0, 0.01],
+    "range_dropout": [0.0, 0.02],
+}

@@ -1,0 +1,191 @@
+"""Domain randomisation and a world matched to a robot: each parameter does what it says, and a seed fixes it all."""
+
+import math
+
+import numpy as np
+import pytest
+
+from robot_bridge.tomlconfig import ConfigError, from_dict
+from sim import RoadEnv, SimConfig, VectorRoadEnv
+from sim.camera import PALETTE
+from sim.config import AppearanceConfig, CameraConfig, RandomizationConfig
+from sim.randomization import ROBUST_RANGES, Conditions
+from sim.track import LINE
+
+WIDE = from_dict(SimConfig, {"randomization": ROBUST_RANGES})
+
+
+def _straight_start(env: RoadEnv) -> None:
+    """Robot 0 on the oval's bottom straight, on the centre line, facing along it."""
+    track = env.sim.track
+    k = int(np.argmin(np.abs(track.centerline[:, 1] - track.centerline[:, 1].min()) + np.abs(track.centerline[:, 0] - 1.5)))
+    env.sim.physics.place(0, *track.centerline[k], track.tangent_angle[k])
+    env.sim._poses[0] = (*track.centerline[k], track.tangent_angle[k])
+    env.sim.track_index[0] = k
+
+
+def _view(conditions: Conditions | None = None, config: SimConfig | None = None) -> np.ndarray:
+    env = RoadEnv(config or SimConfig(), track="oval")
+    env.reset(seed=0)
+    if conditions is not None:
+        env.sim.set_conditions(0, conditions)
+    _straight_start(env)
+    return env.sim.images([np.random.default_rng(0)])[0]
+
+
+def test_batched_env_equals_single_envs_with_randomisation_on():
+    n, steps, seeds = 3, 250, [5, 6, 7]
+    vector = VectorRoadEnv(n, WIDE)
+    singles = [RoadEnv(WIDE) for _ in range(n)]
+    actions = np.random.default_rng(1).integers(0, 4, (steps, n))
+    observations, _ = vector.reset(seed=seeds)
+    single_obs = [env.reset(seed=s)[0] for env, s in zip(singles, seeds)]
+    endings = 0
+    for step in range(steps):
+        for i in range(n):
+            assert np.array_equal(observations["camera"][i], single_obs[i]["camera"])
+            assert np.array_equal(observations["range"][i], single_obs[i]["range"])
+        observations, rewards, terminated, truncated, _ = vector.step(actions[step])
+        for i, env in enumerate(singles):
+            obs, reward, term, trunc, _ = env.step(int(actions[step, i]))
+            assert reward == rewards[i] and term == terminated[i]
+            if term or trunc:
+                endings += 1
+                obs, _ = env.reset()
+            single_obs[i] = obs
+    assert endings >= 3
+
+
+def test_a_seed_reproduces_a_randomised_episode_bit_for_bit():
+    runs = []
+    for _ in range(2):
+        env = RoadEnv(WIDE)
+        observation, _ = env.reset(seed=3)
+        frames = [observation["camera"]]
+        for action in np.random.default_rng(2).integers(0, 4, 150):
+            observation, *_ = env.step(int(action))
+            frames.append(observation["camera"])
+        runs.append(np.stack(frames))
+    assert np.array_equal(runs[0], runs[1])
+    other = RoadEnv(WIDE)
+    assert not np.array_equal(other.reset(seed=4)[0]["camera"], runs[0][0])
+
+
+def test_an_episodes_conditions_depend_on_its_seed_and_number_not_on_how_long_earlier_episodes_were():
+    def conditions_of_third_episode(policy_action: int) -> dict:
+        env = RoadEnv(WIDE)
+        env.reset(seed=9)
+        for _ in range(2):
+            for _ in range(int(np.random.default_rng(policy_action).integers(1, 40))):
+                env.step(policy_action)
+            env.reset()
+        return env.sim.conditions[0].as_dict()
+
+    assert conditions_of_third_episode(0) == conditions_of_third_episode(3)
+
+
+def test_brightness_raises_the_mean_pixel_value_and_gamma_lowers_it():
+    plain = _view(Conditions())
+    assert _view(Conditions(brightness=1.5)).mean() > plain.mean() + 20
+    assert _view(Conditions(gamma=1.6)).mean() < plain.mean() - 10
+    assert np.array_equal(_view(Conditions()), plain)
+
+
+def test_yaw_moves_the_road_in_the_image():
+    def line_column(yaw_deg: float) -> float:
+        config = SimConfig(appearance=AppearanceConfig(line_rgb=(255, 0, 0)))
+        offsets = {"camera_height_m": 0.0, "camera_forward_m": 0.0, "camera_pitch_deg": 0.0, "camera_yaw_deg": yaw_deg, "camera_roll_deg": 0.0, "hfov_scale": 1.0}
+        image = _view(Conditions(camera_offsets=offsets), config)
+        red = (image[..., 0] == 255) & (image[..., 1] == 0)
+        return float(np.argwhere(red)[:, 1].mean())
+
+    centre = line_column(0.0)
+    assert abs(centre - 24.5) < 2
+    assert line_column(6.0) > centre + 2  # the camera turns left: the road slides right
+    assert line_column(-6.0) < centre - 2
+
+
+def test_wheel_gain_curves_the_path_and_delay_postpones_a_command():
+    def drive(conditions: Conditions, steps: int = 10) -> np.ndarray:
+        env = RoadEnv(track="oval")
+        env.reset(seed=0)
+        env.sim.set_conditions(0, conditions)
+        _straight_start(env)
+        start = env.sim.poses()[0].copy()
+        for _ in range(steps):
+            env.step(0)
+        return env.sim.poses()[0] - start
+
+    assert abs(drive(Conditions())[2]) < 1e-9
+    assert drive(Conditions(wheel_gain=np.array([1.1, 0.9])))[2] < -0.05  # left wheel faster: turns right
+    assert drive(Conditions(wheel_gain=np.array([0.9, 1.1])))[2] > 0.05
+    assert np.hypot(*drive(Conditions(action_delay_steps=1), steps=1)[:2]) == 0.0
+    assert np.hypot(*drive(Conditions(action_delay_steps=1), steps=2)[:2]) > 0.03
+
+
+def test_a_repeated_frame_is_the_previous_one_and_range_dropouts_read_nothing():
+    env = RoadEnv()
+    env.reset(seed=0)
+    env.sim.set_conditions(0, Conditions(frame_repeat=1.0, range_dropout=1.0))
+    first, *_ = env.step(0)
+    second, *_ = env.step(0)
+    assert np.array_equal(first["camera"], second["camera"])
+    assert np.isinf(second["range"]).all()
+
+
+def test_appearance_colours_texture_and_line_width_are_configuration():
+    config = SimConfig(appearance=AppearanceConfig(floor_rgb=(90, 120, 60), line_rgb=(250, 240, 0)))
+    image = _view(config=config)
+    colours = {tuple(c) for c in image.reshape(-1, 3)}
+    assert (90, 120, 60) in colours and (250, 240, 0) in colours and tuple(PALETTE[1]) not in colours
+    textured = _view(config=SimConfig(appearance=AppearanceConfig(texture=30.0)))
+    floor = textured[(textured.max(axis=2) > 60) & (textured.max(axis=2) < 200)]
+    assert len(np.unique(floor[:, 0])) >= 4 and floor[:, 0].min() < 110 < 140 < floor[:, 0].max()
+    wide = from_dict(SimConfig, {"track": {"line_width_m": 0.06}})
+    assert (_view(config=wide) == 255).all(axis=2).sum() > 1.5 * (_view() == 255).all(axis=2).sum()
+
+
+def test_a_larger_capture_is_shrunk_to_the_observation_as_the_bridge_shrinks_real_frames():
+    captured = _view(config=SimConfig(cameras=(CameraConfig(capture_width=200, capture_height=120),)))
+    direct = _view()
+    assert captured.shape == direct.shape == (30, 50, 3)
+    assert len(np.unique(captured[..., 0])) > len(np.unique(direct[..., 0]))  # INTER_AREA mixes edges
+    assert abs(captured.astype(float).mean() - direct.astype(float).mean()) < 6
+
+
+def test_roll_tilts_the_line():
+    def line_slope(roll_deg: float) -> float:
+        config = SimConfig(cameras=(CameraConfig(roll_deg=roll_deg),), appearance=AppearanceConfig(line_rgb=(255, 0, 0)))
+        image = _view(config=config)
+        rows, cols = np.nonzero((image[..., 0] == 255) & (image[..., 1] == 0))
+        return float(np.polyfit(rows, cols, 1)[0])
+
+    level = line_slope(0.0)
+    left, right = line_slope(8.0) - level, line_slope(-8.0) - level
+    assert abs(left) > 0.1 and abs(right) > 0.1 and np.sign(left) == -np.sign(right)
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"brightness": [2.0, 1.0]}, r"randomization.brightness: the range's low end must not exceed its high end"),
+        ({"gamma": [0.0, 1.0]}, r"randomization.gamma: must lie within \[0.1, 10.0\]"),
+        ({"action_delay_steps": [0, 1.5]}, r"randomization.action_delay_steps\[1\]: expected an integer"),
+        ({"camera_yaw_deg": [-5.0]}, r"randomization.camera_yaw_deg: expected 2 values"),
+        ({"wheel_gains": [1.0, 1.0]}, r"randomization.wheel_gains: unknown key"),
+    ],
+)
+def test_bad_ranges_are_refused_with_a_message_naming_the_key(data, message):
+    with pytest.raises(ConfigError, match=message):
+        from_dict(SimConfig, {"randomization": data})
+    with pytest.raises(ConfigError, match=r"appearance.floor_rgb: each of R, G, B must be in \[0, 255\]"):
+        from_dict(SimConfig, {"appearance": {"floor_rgb": [0, 300, 0]}})
+
+
+def test_narrowed_ranges_shrink_towards_the_identity():
+    wide = WIDE.randomization
+    assert wide.narrowed(0.0) == RandomizationConfig()
+    half = wide.narrowed(0.5)
+    assert half.brightness == pytest.approx((0.75, 2.0)) and half.camera_yaw_deg == pytest.approx((-3.0, 3.0))
+    assert wide.narrowed(1.0) is wide
+    assert math.isclose(half.hfov_scale[0], 0.9)
