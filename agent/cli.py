@@ -306,7 +306,7 @@ def cmd_export(args: argparse.Namespace) -> None:
     report = export(args.target, args.output, samples=args.samples)
     spec = report.spec
     print(
-        f"wrote {report.path} ({report.path.stat().st_size / 1e6:.2f} MB): {spec.preset}/{spec.method} seed {spec.seed}, "
+        f"wrote {report.path} ({size_text(report.path.stat().st_size)}): {spec.preset}/{spec.method} seed {spec.seed}, "
         f"{spec.steps:,} steps, evaluation score {'n/a' if spec.score is None else f'{spec.score:,.0f}'}\n"
         f"verified on {report.samples} simulator observations: onnxruntime vs torch max |dQ| {report.max_abs_diff:.2e}, "
         f"argmax agreement {100 * report.argmax_agreement:.1f}%"
@@ -363,6 +363,30 @@ def cmd_bench_runtime(args: argparse.Namespace) -> None:
         "decision_ms_p50": round(float(np.percentile(back_to_back, 50)), 4), "decision_ms_p99": round(float(np.percentile(back_to_back, 99)), 4),
         "period_s": period_s, "decision_after_idle_period_ms_p50": round(float(np.percentile(at_period, 50)), 4),
     }))  # fmt: skip
+
+
+def cmd_robustness(args: argparse.Namespace) -> None:
+    from agent import robustness
+    from agent.progress import progress_bar
+
+    for target in args.models:
+        if not Path(target).exists():
+            raise UserError(f"{target}: no such model file or run folder")
+    if args.chart:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UserError('--chart needs matplotlib, in the train extra: pip install "dqnbot[train]"') from None
+    suite = robustness.SUITES[args.suite]
+    with progress_bar(total=len(suite) * len(args.models), desc="robustness", unit="condition", disable=not sys.stderr.isatty()) as bar:
+        rows = robustness.run_suite(args.models, suite, args.steps, args.seed, args.workers, progress=bar.update)
+    print(robustness.table(rows))
+    if args.json:
+        robustness.write_json(rows, args.json)
+        print(f"wrote {args.json}")
+    if args.chart:
+        robustness.chart(rows, args.chart)
+        print(f"wrote {args.chart}")
 
 
 def cmd_score(args: argparse.Namespace) -> None:
@@ -507,11 +531,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command(
         "train",
-        help="train a DQN (the paper's preset, or the fast one)",
+        help="train a DQN (the paper's preset, the fast one, or the robust one for a real robot)",
         description="Train a DQN in the simulator. Writes evals.csv, config.json, TensorBoard scalars, "
         "checkpoint.pt (each evaluation) and best.pt to the run folder.",
     )
-    p.add_argument("--preset", choices=("paper", "fast"), help="paper (default): the paper's settings; fast: batched envs, tuned to learn in minutes")
+    p.add_argument("--preset", choices=("paper", "fast", "robust"), help="paper (default): the paper's settings; fast: batched envs, tuned to learn in minutes; "
+                   "robust: fast in a randomised world, for a policy that drives a real robot (docs/sim-to-real.md)")
     p.add_argument("--method", choices=("original", "best-target"), help="DQN as published, or with the paper's best-target rule (default)")
     p.add_argument("--seed", type=at_least(0), help="seed for everything (default 0)")
     p.add_argument("--steps", type=at_least(1), help="env steps to train, over all envs (default: the preset's)")
@@ -555,6 +580,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="FILE.onnx", help="model file to write, e.g. models/fast.onnx")
     p.add_argument("--samples", type=at_least(1), default=1000, help="simulator observations to verify onnxruntime against torch (default 1000)")
     p.set_defaults(func=cmd_export)
+
+    p = command(
+        "robustness",
+        help="score models under the conditions a real robot brings: light, lens, mount, motors, latency, floors",
+        description="Drive each model (an .onnx file or a run folder) through a named suite of conditions, each "
+        "scored by the evaluation of 'dqnbot eval' on the paper's figure-8 with a few things changed. A model drives "
+        "under a condition when it goes at least 50 m along the road with at least 90 %% of steps far from the walls "
+        "and at most 2 collisions per 1,000 steps. Prints a table; --json and --chart write the results "
+        "(docs/sim-to-real.md lists the suite).",
+    )
+    p.add_argument("models", nargs="+", metavar="MODEL", help="exported .onnx models or run folders, compared side by side")
+    p.add_argument("--suite", choices=("standard", "tiny"), default="standard", help="standard (36 conditions, default) or tiny (3, for a quick check)")
+    p.add_argument("--steps", type=at_least(100), default=3000, help="steps per condition (default 3000)")
+    p.add_argument("--seed", type=at_least(0), default=0, help="evaluation seed (default 0)")
+    p.add_argument("--workers", type=at_least(1), default=1, help="processes scoring conditions in parallel (one per core)")
+    p.add_argument("--json", metavar="FILE.json", help="write every condition's metrics")
+    p.add_argument("--chart", metavar="FILE.png", help="write a bar chart of metres per condition (needs matplotlib)")
+    p.set_defaults(func=cmd_robustness)
 
     p = command(
         "sim",

@@ -111,6 +111,7 @@ class TrainConfig:
     num_envs: int = 1
     max_minutes: float = 0.0  # stop after this much wall time; 0 for no limit
     checkpoint_replay: bool = False  # save the replay buffer with each checkpoint (exact resume)
+    randomization_widen_steps: int = 0  # env steps over which sim.randomization's ranges widen from none to full (0: full at once)
     sim: SimConfig = field(default_factory=SimConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
@@ -121,6 +122,7 @@ class TrainConfig:
         check(self.total_steps >= 1, f"{path}.total_steps", f"must be at least 1, got {self.total_steps}")
         check(1 <= self.num_envs <= 256, f"{path}.num_envs", f"must be in [1, 256], got {self.num_envs}")
         check(self.max_minutes >= 0, f"{path}.max_minutes", f"must be zero or positive, got {self.max_minutes}")
+        check(self.randomization_widen_steps >= 0, f"{path}.randomization_widen_steps", f"must be zero or positive, got {self.randomization_widen_steps}")
 
 
 def _fast() -> dict[str, Any]:
@@ -145,7 +147,25 @@ def _fast() -> dict[str, Any]:
     }
 
 
-PRESETS: dict[str, dict[str, Any]] = {"paper": {"preset": "paper"}, "fast": _fast()}
+def _robust() -> dict[str, Any]:
+    """The fast preset in a randomised world (sim.randomization.ROBUST_RANGES, widening over the
+    first 60,000 env steps), paid more for progress so that rocking in place never pays as
+    well as driving when the view is hard to read. Evaluations score the full ranges."""
+    from robot_bridge.tomlconfig import merge
+    from sim.randomization import ROBUST_RANGES
+
+    return merge(
+        _fast(),
+        {
+            "preset": "robust",
+            "total_steps": 400_000,
+            "randomization_widen_steps": 60_000,
+            "sim": {"reward": {"progress_per_m": 200.0}, "randomization": ROBUST_RANGES},
+        },
+    )
+
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": {"preset": "paper"}, "fast": _fast(), "robust": _robust()}
 
 
 def preset(name: str, overrides: dict[str, Any] | None = None) -> TrainConfig:

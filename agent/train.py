@@ -254,6 +254,8 @@ def train(
     try:
         while step < config.total_steps and wall_at_start + elapsed() < budget_s and not should_stop():
             epsilon = dqn_cfg.exploration.at(step)
+            if config.randomization_widen_steps and hasattr(envs, "sim"):
+                envs.sim.randomization_scale = min(1.0, step / config.randomization_widen_steps)
             actions = agent.act(frames.stack, epsilon, rng)
             observations, rewards, terminated, truncated, infos = envs.step(actions)
             done = terminated | truncated

@@ -59,6 +59,7 @@ class Simulation:
         # Domain randomisation: each robot's conditions for its episode, drawn at its restarts
         # from a generator of its own (see sim.randomization), narrowed by randomization_scale.
         self.randomization_scale = 1.0
+        self.fixed_conditions: Conditions | None = None  # every episode in these instead (robustness tests)
         self.conditions = [Conditions() for _ in range(num_robots)]
         self._condition_rngs: list[np.random.Generator | None] = [None] * num_robots
         self._effects = ImageEffects(config.image_shape)
@@ -84,7 +85,9 @@ class Simulation:
     def restart(self, i: int, rng: np.random.Generator, seed: int | None = None) -> None:
         """Put robot ``i`` near the centre line, facing along it, far from the walls, in new
         conditions when randomisation is on; ``seed`` starts its conditions' sequence over."""
-        if self.config.randomization.enabled:
+        if self.fixed_conditions is not None:
+            self.set_conditions(i, self.fixed_conditions)
+        elif self.config.randomization.enabled:
             self._draw_conditions(i, rng, seed)
         cfg, track = self.config.restart, self.track
         while True:

@@ -1,0 +1,219 @@
+"""``dqnbot robustness``: one policy under many conditions a real robot brings, one table.
+
+A condition is the paper's world with a few things changed: simulator settings (the track,
+colours, the camera) and fixed randomisation conditions (exposure, lens, mount, motors,
+delay), the same in every episode. Each is scored by the same evaluation as ``dqnbot eval``;
+a policy *drives* under a condition when it meets the bar below. Torch-free for ONNX models.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agent.evaluation import EvalMetrics, evaluate
+
+BAR = {"progress_m": 50.0, "far_fraction": 0.90, "collisions_per_1000": 2.0}  # per evaluation of STEPS steps
+STEPS = 3000
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    group: str
+    sim: dict = field(default_factory=dict)  # overrides of the [sim] table
+    fixed: dict = field(default_factory=dict)  # sim.randomization.Conditions fields, every episode
+
+    def sim_config(self):
+        from robot_bridge.tomlconfig import from_dict
+        from sim.config import SimConfig
+
+        return from_dict(SimConfig, self.sim, "sim")
+
+    def conditions(self):
+        from sim.config import CAMERA_KEYS
+        from sim.randomization import Conditions
+
+        fixed = dict(self.fixed)
+        camera = {key: fixed.pop(key) for key in CAMERA_KEYS if key in fixed}
+        if camera:
+            fixed["camera_offsets"] = {key: camera.get(key, 1.0 if key == "hfov_scale" else 0.0) for key in CAMERA_KEYS}
+        for key in ("channel_gain", "wheel_gain", "wheel_bias_m_s"):
+            if key in fixed:
+                fixed[key] = np.array(fixed[key], np.float64)
+        return Conditions(**fixed)
+
+
+def _c(name: str, group: str, sim: dict | None = None, **fixed) -> Condition:
+    return Condition(name, group, sim or {}, fixed)
+
+
+# The suite: each entry changes what one kind of real robot changes; the last group combines them.
+SUITE: tuple[Condition, ...] = (
+    _c("plain figure-8", "reference"),
+    _c("image 40 % darker", "lighting", brightness=0.6),
+    _c("image 40 % brighter", "lighting", brightness=1.4),
+    _c("image twice as bright", "lighting", brightness=2.0),
+    _c("gamma 0.7", "lighting", gamma=0.7),
+    _c("gamma 1.6", "lighting", gamma=1.6),
+    _c("contrast x0.6", "lighting", contrast=0.6),
+    _c("contrast x1.4", "lighting", contrast=1.4),
+    _c("warm white balance", "lighting", channel_gain=[1.15, 1.0, 0.8]),
+    _c("pixel noise 10", "lens", noise_std=10.0),
+    _c("blur 1 px", "lens", blur_px=1.0),
+    _c("vignette 40 %", "lens", vignette=0.4),
+    _c("captured at 320x240, shrunk", "lens", {"cameras": [{"capture_width": 320, "capture_height": 240}]}),
+    _c("brown floor", "world", {"appearance": {"floor_rgb": [120, 100, 80]}}),
+    _c("dark gray walls", "world", {"appearance": {"wall_rgb": [50, 50, 55]}}),
+    _c("cream line", "world", {"appearance": {"line_rgb": [235, 225, 180]}}),
+    _c("textured floor", "world", {"appearance": {"texture": 25.0}}),
+    _c("line 5 cm wide", "world", {"track": {"line_width_m": 0.05}}),
+    _c("road 50 cm wide", "world", {"track": {"road_width_m": 0.50}}),
+    _c("oval track", "world", {"track": {"name": "oval"}}),
+    _c("camera 3 cm lower", "camera", camera_height_m=-0.03),
+    _c("camera 3 cm higher", "camera", camera_height_m=0.03),
+    _c("pitched 25 deg", "camera", camera_pitch_deg=-5.0),
+    _c("pitched 35 deg", "camera", camera_pitch_deg=5.0),
+    _c("yawed 4 deg left", "camera", camera_yaw_deg=4.0),
+    _c("yawed 4 deg right", "camera", camera_yaw_deg=-4.0),
+    _c("rolled 4 deg", "camera", camera_roll_deg=4.0),
+    _c("field of view x0.85", "camera", hfov_scale=0.85),
+    _c("field of view x1.15", "camera", hfov_scale=1.15),
+    _c("left wheel 8 % slow", "actuation", wheel_gain=[0.92, 1.0]),
+    _c("wheel bias 1 cm/s", "actuation", wheel_bias_m_s=[0.01, -0.01]),
+    _c("one-step action delay", "latency", action_delay_steps=1),
+    _c("5 % frames dropped", "latency", frame_repeat=0.05),
+    _c("dim, noisy and low camera", "combined", brightness=0.7, noise_std=8.0, camera_height_m=-0.02),
+    _c("bright, yawed, slow left wheel", "combined", brightness=1.5, camera_yaw_deg=3.0, wheel_gain=[0.95, 1.0]),
+    _c("brown floor, pitched 25 deg, delayed", "combined", {"appearance": {"floor_rgb": [120, 100, 80]}}, camera_pitch_deg=-5.0, action_delay_steps=1),
+)  # fmt: skip
+TINY = tuple(c for c in SUITE if c.name in ("plain figure-8", "image 40 % brighter", "camera 3 cm lower"))
+SUITES = {"standard": SUITE, "tiny": TINY}
+
+
+def drives(metrics: EvalMetrics) -> bool:
+    return (
+        metrics.progress_m >= BAR["progress_m"]
+        and metrics.far_fraction >= BAR["far_fraction"]
+        and metrics.collisions_per_1000 <= BAR["collisions_per_1000"]
+    )
+
+
+def load_policy(target: str):
+    """An ONNX model (torch-free) or a run folder / checkpoint (its best network)."""
+    if str(target).endswith(".onnx"):
+        from agent.runtime import OnnxPolicy
+
+        return OnnxPolicy(target)
+    from agent.checkpoint import load_policy as load_checkpoint
+
+    return load_checkpoint(target, epsilon=0.0)[0]
+
+
+def score(target: str, condition: Condition, steps: int = STEPS, seed: int = 0) -> dict:
+    """One policy under one condition: the evaluation's metrics and whether it drove."""
+    from sim import RoadEnv
+
+    env = RoadEnv(condition.sim_config())
+    env.sim.fixed_conditions = condition.conditions()
+    metrics = evaluate(env, load_policy(target), steps, seed=seed)
+    return {"model": str(target), "condition": condition.name, "group": condition.group, "drives": drives(metrics), **metrics.as_dict()}
+
+
+def run_suite(targets: list[str], suite: tuple[Condition, ...], steps: int = STEPS, seed: int = 0, workers: int = 1, progress=None) -> list[dict]:
+    """Every target under every condition; rows in (target, condition) order."""
+    jobs = [(target, condition, steps, seed) for target in targets for condition in suite]
+    if workers <= 1:
+        rows = []
+        for job in jobs:
+            rows.append(score(*job))
+            if progress:
+                progress()
+        return rows
+    with ProcessPoolExecutor(workers, initializer=_one_thread) as pool:
+        futures = [pool.submit(score, *job) for job in jobs]
+        rows = []
+        for future in futures:
+            rows.append(future.result())
+            if progress:
+                progress()
+        return rows
+
+
+def _one_thread() -> None:
+    """Each worker is one core's worth: the cores go to conditions, not to threads fighting."""
+    import os
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def table(rows: list[dict]) -> str:
+    """The terminal table: a row per condition, a column per model (metres, far %, drives)."""
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    conditions = list(dict.fromkeys(r["condition"] for r in rows))
+    cell = {(r["model"], r["condition"]): r for r in rows}
+    width = max(len(c) for c in conditions) + 2
+    names = [Path(m).name for m in models]
+    lines = [f"{'condition':<{width}}" + "".join(f"{name:>26}" for name in names)]
+    for condition in conditions:
+        parts = []
+        for model in models:
+            r = cell[(model, condition)]
+            parts.append(f"{'drives' if r['drives'] else 'FAILS':>7} {r['progress_m']:7.1f} m {100 * r['far_fraction']:5.1f}% far")
+        lines.append(f"{condition:<{width}}" + "".join(f"{p:>26}" for p in parts))
+    totals = [sum(cell[(m, c)]["drives"] for c in conditions) for m in models]
+    lines.append(f"{'drives in':<{width}}" + "".join(f"{f'{t} of {len(conditions)}':>26}" for t in totals))
+    return "\n".join(lines)
+
+
+def summary(rows: list[dict]) -> dict:
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    out = {}
+    for model in models:
+        mine = [r for r in rows if r["model"] == model]
+        out[model] = {"conditions": len(mine), "drives": sum(r["drives"] for r in mine), "fraction": sum(r["drives"] for r in mine) / len(mine)}
+    return out
+
+
+def chart(rows: list[dict], path: str | Path) -> None:
+    """A PNG: metres along the road per condition, one bar per model, the bar's 50 m marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    conditions = list(dict.fromkeys(r["condition"] for r in rows))
+    cell = {(r["model"], r["condition"]): r for r in rows}
+    fig, ax = plt.subplots(figsize=(9, 0.28 * len(conditions) + 1.5))
+    height = 0.8 / len(models)
+    y = np.arange(len(conditions))
+    for k, model in enumerate(models):
+        values = [cell[(model, c)]["progress_m"] for c in conditions]
+        colours = [None if cell[(model, c)]["drives"] else "lightgray" for c in conditions]
+        bars = ax.barh(y + k * height, values, height, label=f"{Path(model).name} (drives in {sum(cell[(model, c)]['drives'] for c in conditions)} of {len(conditions)})")
+        for bar, colour in zip(bars, colours):
+            if colour:
+                bar.set_hatch("//")
+    ax.axvline(BAR["progress_m"], color="black", linewidth=0.8, linestyle="--")
+    ax.set_yticks(y + height * (len(models) - 1) / 2, conditions, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel(f"metres along the road in {rows[0]['steps']} steps (hatched: fails the bar)")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_json(rows: list[dict], path: str | Path) -> None:
+    Path(path).write_text(json.dumps({"bar": BAR, "rows": rows, "summary": summary(rows)}, indent=1))

@@ -1,0 +1,67 @@
+"""``dqnbot robustness``: a suite of conditions, each scored by the same evaluation as ``dqnbot eval``."""
+
+import json
+
+import numpy as np
+import pytest
+
+from agent import robustness
+from agent.evaluation import EvalMetrics
+from test_runtime import MODEL
+
+
+def _metrics(progress_m=100.0, far_fraction=0.95, collisions_per_1000=0.0) -> EvalMetrics:
+    return EvalMetrics(3000, 0.0, 0.0, 0, collisions_per_1000, far_fraction, progress_m, 1.0, 0.0)
+
+
+def test_the_bar_needs_progress_far_steps_and_few_collisions():
+    assert robustness.drives(_metrics())
+    assert not robustness.drives(_metrics(progress_m=49.0))
+    assert not robustness.drives(_metrics(far_fraction=0.89))
+    assert not robustness.drives(_metrics(collisions_per_1000=2.5))
+
+
+def test_the_standard_suite_has_at_least_25_named_conditions_in_every_group_that_build():
+    names = [c.name for c in robustness.SUITE]
+    assert len(names) >= 25 and len(set(names)) == len(names)
+    assert {c.group for c in robustness.SUITE} >= {"lighting", "lens", "world", "camera", "actuation", "latency", "combined"}
+    for condition in robustness.SUITE:
+        condition.sim_config()
+        condition.conditions()
+
+
+def test_a_condition_holds_in_every_episode():
+    from sim import RoadEnv
+
+    condition = next(c for c in robustness.SUITE if c.name == "image 40 % brighter")
+    env = RoadEnv(condition.sim_config())
+    env.sim.fixed_conditions = condition.conditions()
+    plain = RoadEnv()
+    for seed in (0, 1):
+        bright, _ = env.reset(seed=seed)
+        reference, _ = plain.reset(seed=seed)
+        assert bright["camera"].mean() > reference["camera"].mean() + 15
+
+
+def test_the_command_runs_a_tiny_suite_and_writes_json_and_a_chart(tmp_path, capsys):
+    from agent.cli import main
+
+    out, png = tmp_path / "suite.json", tmp_path / "suite.png"
+    assert main(["robustness", str(MODEL), "--suite", "tiny", "--steps", "300", "--workers", "2", "--json", str(out), "--chart", str(png)]) == 0
+    printed = capsys.readouterr().out
+    assert "plain figure-8" in printed and "camera 3 cm lower" in printed and "drives in" in printed
+    result = json.loads(out.read_text())
+    assert [row["condition"] for row in result["rows"]] == [c.name for c in robustness.TINY]
+    assert all(row["steps"] == 300 and np.isfinite(row["progress_m"]) for row in result["rows"])
+    assert result["summary"][str(MODEL)]["conditions"] == 3
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # one worker gives the same numbers as two
+    single = robustness.run_suite([str(MODEL)], robustness.TINY[:1], steps=300)
+    assert single[0]["progress_m"] == result["rows"][0]["progress_m"]
+
+
+def test_a_missing_model_is_one_line_not_a_traceback(tmp_path, capsys):
+    from agent.cli import main
+
+    assert main(["robustness", str(tmp_path / "nope.onnx")]) == 2
+    assert "no such model file" in capsys.readouterr().err
