@@ -108,9 +108,11 @@ def cmd_sim_view(args: argparse.Namespace) -> None:
 
     env = RoadEnv(_sim_config(args))
     observation, _ = env.reset(seed=args.seed)
+    if args.pose is not None:
+        observation = _place(env, args.pose)
     policy = CentreKeeper()
     trail = [env.sim.poses()[0].copy()]
-    for _ in range(args.steps):
+    for _ in range(args.steps if args.pose is None else 0):
         observation, _, terminated, truncated, _ = env.step(policy(observation))
         trail.append(env.sim.poses()[0].copy())
         if terminated or truncated:
@@ -127,8 +129,66 @@ def cmd_sim_view(args: argparse.Namespace) -> None:
     )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if args.compare:
+        import cv2
+
+        from sim.render import side_by_side
+
+        real = cv2.imread(args.compare, cv2.IMREAD_COLOR)
+        if real is None:
+            raise UserError(f"{args.compare}: not a readable image")
+        h, w = observation["camera"].shape[:2]
+        real = cv2.resize(cv2.cvtColor(real, cv2.COLOR_BGR2RGB), (w, h), interpolation=cv2.INTER_AREA)  # as the bridge shrinks it
+        save_png(out, with_camera_view(world, side_by_side(real, observation["camera"], zoom=8), zoom=1))
+        print(f"wrote {out}: the map, then {args.compare} shrunk to {w}x{h} beside the simulated view from the same pose")
+        return
     save_png(out, with_camera_view(world, observation["camera"]))
     print(f"wrote {out}: the {env.config.track.name} map after {len(trail) - 1} steps, and the camera view")
+
+
+def _place(env, pose: tuple[float, float, float]) -> dict:
+    """Put the env's robot at (x m, y m, heading deg); the camera and ranges from there."""
+    import math
+
+    x, y, heading = pose
+    if env.sim.track.clearance(x, y) < env.config.robot.body_radius_m:
+        raise UserError(f"--pose {x},{y}: the robot does not fit on the road there (the arena is {env.config.track.arena_m} m square)")
+    env.sim.physics.place(0, x, y, math.radians(heading))
+    env.sim.poses()[0] = (x, y, math.radians(heading))
+    env.sim.ranges[0] = env.sim.range_sensors.read(env.sim.poses()[:1])[0]
+    return env.unwrapped._observation()
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, heading = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,HEADING (metres, metres, degrees), got {text!r}") from None
+    return x, y, heading
+
+
+def _board(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected COLSxROWS of inner corners, e.g. 9x6, got {text!r}") from None
+    if cols < 2 or rows < 2:
+        raise argparse.ArgumentTypeError(f"a chessboard needs at least 2x2 inner corners, got {text!r}")
+    return cols, rows
+
+
+def cmd_calibrate_camera(args: argparse.Namespace) -> None:
+    from sim.calibration import calibrate, read_frames, write_calibration
+
+    frames = read_frames(args.source)
+    result = calibrate(frames, args.board, args.square_m)
+    i = result.intrinsics
+    write_calibration(args.out, i, args.name)
+    print(
+        f"wrote {args.out}: {i.width}x{i.height}, fx {i.fx:.1f} fy {i.fy:.1f} cx {i.cx:.1f} cy {i.cy:.1f} px "
+        f"(horizontal field of view {i.hfov_deg:.1f} deg), distortion {', '.join(f'{d:+.3f}' for d in i.distortion)}; "
+        f"reprojection error {result.rms_px:.2f} px over {result.frames_used} of {result.frames_seen} frames"
+    )
 
 
 def cmd_eval(args: argparse.Namespace) -> None:
@@ -510,7 +570,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=at_least(0), default=0, help="restart position seed (default 0)")
     p.add_argument("--steps", type=at_least(0), default=15, help="drive the scripted policy this many steps first (default 15)")
     p.add_argument("--out", "-o", default="sim-view.png", help="PNG to write (default sim-view.png)")
+    p.add_argument("--pose", type=_pose, metavar="X,Y,HEADING", help="put the robot here instead (metres from the arena's corner, degrees from +x)")
+    p.add_argument("--compare", metavar="REAL.png", help="a frame from the robot's camera, shown shrunk as the bridge shrinks it beside the simulated view")
     p.set_defaults(func=cmd_sim_view)
+
+    p = command(
+        "calibrate-camera",
+        help="find a camera's intrinsics from chessboard views and write a CameraInfo YAML for the simulator",
+        description="OpenCV's chessboard calibration over a folder of images, a video or an MCAP recording of "
+        "the robot's camera (use frames at the capture resolution, not the 50x30 the bridge sends). Writes the "
+        "sensor_msgs/CameraInfo YAML that a [[sim.cameras]] table names with calibration = \"FILE\".",
+    )
+    p.add_argument("source", help="a folder of images, a video file, or an .mcap recording")
+    p.add_argument("--board", type=_board, default=(9, 6), metavar="COLSxROWS", help="inner corners of the chessboard (default 9x6)")
+    p.add_argument("--square-m", type=positive, default=0.025, help="side of one square in metres (default 0.025)")
+    p.add_argument("--name", default="front", help="camera_name in the file (default front)")
+    p.add_argument("--out", "-o", default="camera.yaml", help="YAML to write (default camera.yaml)")
+    p.set_defaults(func=cmd_calibrate_camera)
 
     p = command(
         "eval",

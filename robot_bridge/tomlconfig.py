@@ -103,7 +103,10 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
             f"{prefix}{unknown[0]}: unknown key (known keys: {', '.join(sorted(fields))})"
         )
     values = {name: _convert(value, hints[name], f"{prefix}{name}") for name, value in data.items()}
-    instance = cls(**values)
+    try:
+        instance = cls(**values)
+    except ConfigError as error:  # raised while the dataclass builds itself (a file it reads): name the table
+        raise ConfigError(f"{prefix}{error}") from None
     validate(instance, path)
     return instance
 

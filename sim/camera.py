@@ -60,10 +60,10 @@ class Camera:
         self.config = config
         self.track = track
         w, h = config.capture_size
-        focal = (w / 2) / math.tan(math.radians(config.hfov_deg) / 2)
-        u = (np.arange(w) + 0.5 - w / 2) / focal
-        v = (np.arange(2 * h) / 2 + 0.5 - h / 2) / focal  # pixel centres and half-way rows
-        uu, vv = np.meshgrid(u, v)  # (2H, W): right and down on the image
+        lens = config.intrinsics()
+        xs = np.arange(w, dtype=np.float64)
+        ys = np.arange(2 * h) / 2  # pixel centres and half-way rows, OpenCV pixel coordinates
+        uu, vv = lens.normalised(*np.meshgrid(xs, ys))  # (2H, W): right and down on the image
         pitch, yaw, roll = (math.radians(a) for a in (config.pitch_deg, config.yaw_deg, config.roll_deg))
         forward = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
         up = np.array([math.sin(pitch), 0.0, math.cos(pitch)])

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, fields
 
 from robot_bridge.actions import ACTION_NAMES, MotionConfig
 from robot_bridge.config import DriveConfig
-from robot_bridge.tomlconfig import check, check_positive
+from robot_bridge.tomlconfig import ConfigError, check, check_positive
 
 
 @dataclass(frozen=True)
@@ -62,13 +62,16 @@ class RangeConfig:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """A pinhole camera on a mast above the robot (REP 103 axes: x forward, y left, z up).
+    """A camera on a mast above the robot (REP 103 axes: x forward, y left, z up).
 
     It sits ``height_m`` above the floor and ``forward_m`` ahead of the robot's centre, pitched
     down by ``pitch_deg``, turned left by ``yaw_deg`` and rolled by ``roll_deg`` about its
-    optical axis (clockwise as the camera sees it). It captures ``capture_width`` x
-    ``capture_height`` pixels (0: the observation size), which are shrunk to ``width`` x
-    ``height`` with INTER_AREA, as the robot bridge shrinks real frames.
+    optical axis. Its lens is an ideal pinhole of ``hfov_deg``, or the calibrated one of
+    ``fx, fy, cx, cy`` and plumb_bob ``distortion`` at the capture size; ``calibration`` names a
+    CameraInfo YAML (``dqnbot calibrate-camera`` writes one) whose values are copied into those
+    fields, so a run's config.json stands on its own. It captures ``capture_width`` x
+    ``capture_height`` pixels (0: the observation size), shrunk to ``width`` x ``height`` with
+    INTER_AREA, as the robot bridge shrinks real frames.
     """
 
     name: str = "front"
@@ -82,6 +85,25 @@ class CameraConfig:
     height: int = 30
     capture_width: int = 0
     capture_height: int = 0
+    fx: float = 0.0  # 0: from hfov_deg
+    fy: float = 0.0
+    cx: float = 0.0
+    cy: float = 0.0
+    distortion: tuple[float, ...] = ()  # k1, k2, t1, t2, k3
+    calibration: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.calibration:
+            return
+        from sim.calibration import CalibrationError, read_calibration
+
+        try:
+            c = read_calibration(self.calibration)
+        except CalibrationError as error:
+            raise ConfigError(f"calibration: {error}") from None
+        for name, value in (("capture_width", c.width), ("capture_height", c.height), ("fx", c.fx), ("fy", c.fy),
+                            ("cx", c.cx), ("cy", c.cy), ("distortion", c.distortion), ("calibration", "")):  # fmt: skip
+            object.__setattr__(self, name, value)
 
     def validate(self, path: str) -> None:
         check(bool(self.name), f"{path}.name", "must not be empty")
@@ -93,11 +115,22 @@ class CameraConfig:
         check(self.height >= 1, f"{path}.height", f"must be at least 1, got {self.height}")
         check((self.capture_width == 0) == (self.capture_height == 0), f"{path}.capture_width", "set both capture_width and capture_height, or neither")
         check(self.capture_width >= 0 and self.capture_height >= 0, f"{path}.capture_width", "capture sizes must be zero (the observation size) or positive")
+        check((self.fx > 0) == (self.fy > 0) and self.fx >= 0, f"{path}.fx", "set both focal lengths fx and fy (pixels), or neither")
+        check(len(self.distortion) in (0, 4, 5), f"{path}.distortion", f"plumb_bob takes 4 or 5 coefficients, got {len(self.distortion)}")
 
     @property
     def capture_size(self) -> tuple[int, int]:
         """(width, height) of the rendered frame, before it is shrunk to the observation."""
         return (self.capture_width, self.capture_height) if self.capture_width else (self.width, self.height)
+
+    def intrinsics(self):
+        """The lens at the capture size: calibrated, or the ideal pinhole of hfov_deg."""
+        from sim.calibration import Intrinsics
+
+        w, h = self.capture_size
+        if self.fx <= 0:
+            return Intrinsics.from_hfov(w, h, self.hfov_deg)
+        return Intrinsics(w, h, self.fx, self.fy, self.cx, self.cy, tuple(self.distortion) + (0.0,) * (5 - len(self.distortion)))
 
 
 def _rgb(path: str, value: tuple[int, int, int]) -> None:

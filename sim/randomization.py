@@ -97,6 +97,8 @@ def moved_camera(camera: CameraConfig, conditions: Conditions) -> CameraConfig:
         yaw_deg=camera.yaw_deg + o["camera_yaw_deg"],
         roll_deg=camera.roll_deg + o["camera_roll_deg"],
         hfov_deg=min(169.0, camera.hfov_deg * o["hfov_scale"]),
+        fx=camera.fx / o["hfov_scale"],  # a calibrated lens: the field of view scales about as 1 / focal length
+        fy=camera.fy / o["hfov_scale"],
     )
 
 

@@ -72,6 +72,18 @@ def with_camera_view(world: np.ndarray, camera: np.ndarray, zoom: int = 8) -> np
     return canvas
 
 
+def side_by_side(*images: np.ndarray, zoom: int = 8, gap: int = 10) -> np.ndarray:
+    """Camera images of one size, enlarged with square pixels, left to right on white."""
+    views = [cv2.resize(i, (i.shape[1] * zoom, i.shape[0] * zoom), interpolation=cv2.INTER_NEAREST) for i in images]
+    height = max(v.shape[0] for v in views)
+    canvas = np.full((height, sum(v.shape[1] for v in views) + gap * (len(views) - 1), 3), 255, np.uint8)
+    x = 0
+    for view in views:
+        canvas[: view.shape[0], x : x + view.shape[1]] = view
+        x += view.shape[1] + gap
+    return canvas
+
+
 def save_png(path: str, rgb: np.ndarray) -> None:
     if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
         raise OSError(f"could not write {path}")

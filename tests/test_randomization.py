@@ -189,3 +189,76 @@ def test_narrowed_ranges_shrink_towards_the_identity():
     assert half.brightness == pytest.approx((0.75, 2.0)) and half.camera_yaw_deg == pytest.approx((-3.0, 3.0))
     assert wide.narrowed(1.0) is wide
     assert math.isclose(half.hfov_scale[0], 0.9)
+
+
+def _chessboard_views(intrinsics, count=12, board=(9, 6), square_m=0.025, seed=0):
+    """Synthetic views of a chessboard, projected through a known pinhole camera."""
+    import cv2
+
+    px = 40  # board image pixels per square
+    squares = (board[0] + 1, board[1] + 1)
+    margin = px
+    image = np.full((squares[1] * px + 2 * margin, squares[0] * px + 2 * margin), 255, np.uint8)
+    for r in range(squares[1]):
+        for c in range(squares[0]):
+            if (r + c) % 2 == 0:
+                image[margin + r * px : margin + (r + 1) * px, margin + c * px : margin + (c + 1) * px] = 0
+    # board-image pixel -> board plane metres, with the first inner corner at the origin
+    to_plane = np.array([[square_m / px, 0, -(margin + px) * square_m / px], [0, square_m / px, -(margin + px) * square_m / px], [0, 0, 1]])
+    rng = np.random.default_rng(seed)
+    views = []
+    for _ in range(count):
+        rvec = rng.uniform(-0.35, 0.35, 3)
+        rotation = cv2.Rodrigues(rvec)[0]
+        centre = np.array([board[0] - 1, board[1] - 1, 0]) * square_m / 2
+        t = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02), rng.uniform(0.35, 0.5)]) - rotation @ centre
+        homography = intrinsics.matrix @ np.column_stack([rotation[:, 0], rotation[:, 1], t]) @ to_plane
+        views.append(cv2.warpPerspective(image, homography, (intrinsics.width, intrinsics.height), flags=cv2.INTER_AREA, borderValue=255))
+    return views
+
+
+def test_calibration_recovers_a_known_camera_within_2_percent(tmp_path):
+    import cv2
+
+    from sim.calibration import Intrinsics, calibrate, read_calibration, write_calibration
+
+    truth = Intrinsics(320, 240, 262.0, 258.0, 163.0, 117.0)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for k, view in enumerate(_chessboard_views(truth)):
+        cv2.imwrite(str(frames / f"view{k:02d}.png"), view)
+    from agent.cli import main
+
+    out = tmp_path / "camera.yaml"
+    assert main(["calibrate-camera", str(frames), "--board", "9x6", "--square-m", "0.025", "-o", str(out)]) == 0
+    found = read_calibration(out)
+    for name in ("fx", "fy", "cx", "cy"):
+        assert getattr(found, name) == pytest.approx(getattr(truth, name), rel=0.02), name
+    assert (found.width, found.height) == (320, 240)
+    # the file is a CameraInfo YAML that a [[sim.cameras]] table can name
+    config = from_dict(SimConfig, {"cameras": [{"calibration": str(out)}]})
+    camera = config.cameras[0]
+    assert (camera.capture_width, camera.capture_height, camera.fx) == (320, 240, found.fx) and camera.calibration == ""
+    assert config.image_shape == (30, 50, 3)
+    write_calibration(tmp_path / "again.yaml", found)
+    assert read_calibration(tmp_path / "again.yaml") == found
+    direct = calibrate(_chessboard_views(truth, count=6, seed=1))
+    assert direct.frames_used == 6 and direct.rms_px < 0.5
+
+
+def test_a_bad_calibration_file_is_named_in_the_message(tmp_path):
+    (tmp_path / "broken.yaml").write_text("image_width: 320\n")
+    with pytest.raises(ConfigError, match=r"cameras\[0\].calibration: .*broken.yaml: missing or malformed"):
+        from_dict(SimConfig, {"cameras": [{"calibration": str(tmp_path / "broken.yaml")}]})
+    with pytest.raises(ConfigError, match=r"cameras\[0\].calibration: .*no such calibration file"):
+        from_dict(SimConfig, {"cameras": [{"calibration": str(tmp_path / "missing.yaml")}]})
+
+
+def test_a_calibrated_lens_renders_like_the_pinhole_it_describes():
+    from sim.calibration import Intrinsics
+
+    ideal = Intrinsics.from_hfov(50, 30, 70.0)
+    calibrated = SimConfig(cameras=(CameraConfig(fx=ideal.fx, fy=ideal.fy, cx=ideal.cx, cy=ideal.cy, distortion=(0.0,) * 5),))
+    assert np.array_equal(_view(config=calibrated), _view())
+    barrel = SimConfig(cameras=(CameraConfig(fx=ideal.fx, fy=ideal.fy, cx=ideal.cx, cy=ideal.cy, distortion=(-0.3, 0.05, 0.0, 0.0, 0.0)),))
+    assert not np.array_equal(_view(config=barrel), _view())

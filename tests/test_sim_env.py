@@ -196,3 +196,24 @@ def test_sim_view_writes_a_png(tmp_path):
     assert main(["sim-view", "--steps", "5", "-o", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["sim-view", "--track", "spiral", "-o", str(out)]) == 2
+
+
+def test_sim_view_compares_a_real_frame_with_the_simulated_one_from_the_same_pose(tmp_path, capsys):
+    import cv2
+
+    from agent.cli import main
+
+    real = np.zeros((240, 320, 3), np.uint8)
+    real[120:] = (90, 110, 130)  # BGR: a floor of another colour, at the capture resolution
+    cv2.imwrite(str(tmp_path / "real.png"), real)
+    out = tmp_path / "compare.png"
+    assert main(["sim-view", "--compare", str(tmp_path / "real.png"), "--pose", "1.5,1.5,45", "-o", str(out)]) == 0
+    assert "shrunk to 50x30 beside the simulated view" in capsys.readouterr().out
+    picture = cv2.imread(str(out))
+    assert picture.shape[1] > 600 + 2 * 50 * 8
+    assert (np.abs(picture.astype(int) - (90, 110, 130)).sum(axis=2) < 3).any()  # the real frame is in it
+    assert main(["sim-view", "--compare", str(tmp_path / "real.png"), "--pose", "0.1,0.1,0", "-o", str(out)]) == 2
+    assert "does not fit on the road" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["sim-view", "--pose", "1.5,east", "-o", str(out)])
+    assert "expected X,Y,HEADING" in capsys.readouterr().err
