@@ -1,4 +1,5 @@
-"""Simulator throughput: single env and batched robots, against gymnasium's CarRacing-v3.
+"""Simulator throughput: single env and batched robots, against gymnasium's CarRacing-v3, and
+the same with the robust preset's domain randomisation on.
 
 Prints one JSON line. Every figure is a full step: physics, 8 ranges, camera, reward,
 with random actions and restarts after collisions, on one core.
@@ -31,10 +32,10 @@ def single_env_rate(env, steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def batched_rate(num_envs: int, steps: int, seed: int = 0) -> float:
+def batched_rate(num_envs: int, steps: int, seed: int = 0, config=None) -> float:
     from sim import VectorRoadEnv
 
-    env = VectorRoadEnv(num_envs)
+    env = VectorRoadEnv(num_envs, config)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.integers(0, 4, (steps, num_envs))
@@ -59,13 +60,24 @@ def main() -> None:
     import sim  # noqa: F401  (registers the envs)
 
     # Best of three runs: the machine's neighbours only ever slow a run down.
+    from robot_bridge.tomlconfig import from_dict
+    from sim import RoadEnv, SimConfig
+    from sim.randomization import ROBUST_RANGES
+
+    randomized = from_dict(SimConfig, {"randomization": ROBUST_RANGES})
     ours = max(single_env_rate(gym.make("dqnbot/Figure8-v0").unwrapped, args.steps, seed) for seed in range(3))
     batched = max(batched_rate(args.batch, max(1, args.steps // args.batch), seed) for seed in range(3))
+    ours_randomized = max(single_env_rate(RoadEnv(randomized), args.steps, seed) for seed in range(3))
+    batched_randomized = max(batched_rate(args.batch, max(1, args.steps // args.batch), seed, randomized) for seed in range(3))
     result = {
         "bench": "sim_throughput",
         **describe(),
         "single_env_steps_per_s": round(ours, 1),
         f"batched_{args.batch}_robot_steps_per_s": round(batched, 1),
+        "randomized_single_env_steps_per_s": round(ours_randomized, 1),
+        f"randomized_batched_{args.batch}_robot_steps_per_s": round(batched_randomized, 1),
+        "randomized_slowdown_single": round(ours / ours_randomized, 2),
+        "randomized_slowdown_batched": round(batched / batched_randomized, 2),
     }
     if args.carracing_steps > 0:
         carracing = single_env_rate(gym.make("CarRacing-v3", continuous=False), args.carracing_steps)
