@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robot_bridge.tomlconfig import ConfigError, from_dict
-from sim import RoadEnv, SimConfig, VectorRoadEnv
+from sim import RoadEnv, SimConfig
 from sim.camera import PALETTE
 from sim.config import AppearanceConfig, CameraConfig, RandomizationConfig
 from sim.randomization import ROBUST_RANGES, Conditions
@@ -31,29 +31,6 @@ def _view(conditions: Conditions | None = None, config: SimConfig | None = None)
         env.sim.set_conditions(0, conditions)
     _straight_start(env)
     return env.sim.images([np.random.default_rng(0)])[0]
-
-
-def test_batched_env_equals_single_envs_with_randomisation_on():
-    n, steps, seeds = 3, 250, [5, 6, 7]
-    vector = VectorRoadEnv(n, WIDE)
-    singles = [RoadEnv(WIDE) for _ in range(n)]
-    actions = np.random.default_rng(1).integers(0, 4, (steps, n))
-    observations, _ = vector.reset(seed=seeds)
-    single_obs = [env.reset(seed=s)[0] for env, s in zip(singles, seeds)]
-    endings = 0
-    for step in range(steps):
-        for i in range(n):
-            assert np.array_equal(observations["camera"][i], single_obs[i]["camera"])
-            assert np.array_equal(observations["range"][i], single_obs[i]["range"])
-        observations, rewards, terminated, truncated, _ = vector.step(actions[step])
-        for i, env in enumerate(singles):
-            obs, reward, term, trunc, _ = env.step(int(actions[step, i]))
-            assert reward == rewards[i] and term == terminated[i]
-            if term or trunc:
-                endings += 1
-                obs, _ = env.reset()
-            single_obs[i] = obs
-    assert endings >= 3
 
 
 def test_a_seed_reproduces_a_randomised_episode_bit_for_bit():

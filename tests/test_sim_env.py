@@ -117,11 +117,15 @@ def test_following_the_centre_line_counts_one_lap_through_the_crossing():
     assert simulation.progress[0] / track.length == pytest.approx(1.0, abs=1e-6)
 
 
-def test_batched_env_equals_single_envs_with_the_same_seeds():
+@pytest.mark.parametrize("randomized", [False, True], ids=["plain", "randomised"])
+def test_batched_env_equals_single_envs_with_the_same_seeds(randomized):
+    from sim.randomization import ROBUST_RANGES
+
     n, steps = 4, 300
     seeds = [10, 11, 12, 13]
-    vector = VectorRoadEnv(n)
-    singles = [RoadEnv() for _ in range(n)]
+    config = from_dict(SimConfig, {"randomization": ROBUST_RANGES}) if randomized else SimConfig()
+    vector = VectorRoadEnv(n, config)
+    singles = [RoadEnv(config) for _ in range(n)]
     rng = np.random.default_rng(0)
     actions = rng.integers(0, 4, (steps, n))
     observations, _ = vector.reset(seed=seeds)

@@ -58,6 +58,13 @@ def _straight_pose(track, heading_offset=0.0):
     return np.array([x[k], y[k], track.tangent_angle[k] + heading_offset])
 
 
+def _place(sim, pose) -> None:
+    """Robot 0 at ``pose``, at rest, its place on the centre line found."""
+    sim.physics.place(0, *pose)
+    sim._poses[0] = pose
+    sim.track_index[:] = sim.track.nearest_index(pose[:1], pose[1:2])
+
+
 @pytest.mark.parametrize("offset_deg", [0.0, 20.0, -35.0])
 def test_range_sensors_match_the_distance_to_straight_walls(offset_deg):
     config = SimConfig(track=TrackConfig(name="oval"))
@@ -94,9 +101,7 @@ def test_motion_primitives_match_the_paper_within_5_percent(action, travel, turn
     config = SimConfig(track=TrackConfig(name="oval"))
     sim = Simulation(config)
     pose = _straight_pose(sim.track)
-    sim.physics.place(0, *pose)
-    sim._poses[0] = pose
-    sim.track_index[:] = sim.track.nearest_index(pose[:1], pose[1:2])
+    _place(sim, pose)
     sim.wheels.left[:], sim.wheels.right[:] = twist_to_wheels(*sim.actions[action], config.drive)
     result = sim.step(np.array([action]), [np.random.default_rng(0)])
     after = sim.poses()[0]
@@ -114,9 +119,7 @@ def test_from_rest_the_wheels_speed_up_at_the_acceleration_limit():
     config = SimConfig(track=TrackConfig(name="oval"))
     sim = Simulation(config)
     pose = _straight_pose(sim.track)
-    sim.physics.place(0, *pose)
-    sim._poses[0] = pose
-    sim.track_index[:] = sim.track.nearest_index(pose[:1], pose[1:2])
+    _place(sim, pose)
     sim.step(np.array([0]), [np.random.default_rng(0)])
     moved = math.hypot(*(sim.poses()[0, :2] - pose[:2]))
     # Each substep's speed is at most a x dt more than the one before, as the bridge's updates are.
@@ -180,9 +183,7 @@ def test_no_tunnelling_through_walls_even_at_high_speed():
     rng = np.random.default_rng(0)
     for offset in np.linspace(-80, 80, 9):
         pose = _straight_pose(sim.track, math.radians(-90 + offset))
-        sim.physics.place(0, *pose)
-        sim._poses[0] = pose
-        sim.track_index[:] = sim.track.nearest_index(pose[:1], pose[1:2])
+        _place(sim, pose)
         collided = False
         for _ in range(5):
             collided = sim.step(np.array([0]), [rng]).collided[0]
