@@ -89,7 +89,9 @@ def _sim_config(args: argparse.Namespace):
 
     config = load_toml(SimConfig, args.config, "sim") if getattr(args, "config", None) else SimConfig()
     if getattr(args, "track", None):
-        config = replace(config, {"track": {"name": args.track}}, "sim")
+        from sim.env import track_overrides
+
+        config = replace(config, {"track": track_overrides(args.track)}, "sim")
     if getattr(args, "robot", None):
         from robot_bridge.config import RobotConfig
         from robot_bridge.tomlconfig import to_dict
@@ -245,7 +247,9 @@ def _train_config(args: argparse.Namespace):
             raise UserError("--env zenoh drives one robot: drop --envs")
         overrides["num_envs"] = 1
     if args.track:
-        overrides.setdefault("sim", {}).setdefault("track", {})["name"] = args.track
+        from sim.env import track_overrides
+
+        overrides.setdefault("sim", {}).setdefault("track", {}).update(track_overrides(args.track))
     return preset(args.preset or "paper", overrides)
 
 
@@ -562,7 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def sim_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--config", metavar="FILE.toml", help="simulator settings: a [sim] table (see docs/config.md)")
-        p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
+        p.add_argument("--track", help="figure8 (the paper's), oval, random (a new random road every episode) or random:SEED (that road)")
         p.add_argument("--robot", metavar="robot.toml", help="the robot's limits (speeds, acceleration, wheel base) from the bridge's robot.toml")
 
     p = command("sim-view", help="write a PNG of the world, the robot, its rays and its camera view")
@@ -620,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs", type=at_least(1), help="robots simulated in parallel (default: the preset's)")
     p.add_argument("--out", "-o", help="run folder (default runs/PRESET-METHOD-seedN)")
     p.add_argument("--config", metavar="FILE.toml", help="overrides on top of the preset (see docs/config.md)")
-    p.add_argument("--track", help="track name: figure8 (the paper's) or oval")
+    p.add_argument("--track", help="figure8 (the paper's), oval, random (a new random road every episode) or random:SEED (that road)")
     p.add_argument("--device", type=device_name, default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
     p.add_argument("--env", choices=("sim", "zenoh"), default="sim", help="train in-process (sim) or through a robot node over zenoh")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
@@ -667,7 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(docs/sim-to-real.md lists the suite).",
     )
     p.add_argument("models", nargs="+", metavar="MODEL", help="exported .onnx models or run folders, compared side by side")
-    p.add_argument("--suite", choices=("standard", "tiny"), default="standard", help="standard (36 conditions, default) or tiny (3, for a quick check)")
+    p.add_argument("--suite", choices=("standard", "tiny"), default="standard", help="standard (39 conditions, docs/sim-to-real.md; default) or tiny (3, for a quick check)")
     p.add_argument("--steps", type=at_least(100), default=3000, help="steps per condition (default 3000)")
     p.add_argument("--seed", type=at_least(0), default=0, help="evaluation seed (default 0)")
     p.add_argument("--workers", type=at_least(1), default=1, help="processes scoring conditions in parallel (one per core)")

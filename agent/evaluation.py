@@ -28,7 +28,7 @@ class EvalMetrics:
     collisions_per_1000: float
     far_fraction: float  # fraction of steps with every range sensor reading far
     progress_m: float  # signed metres along the centre line, summed over episodes
-    laps: float  # progress_m over the track's length
+    laps: float  # progress over each episode's track length, summed
     backward_fraction: float
 
     def as_dict(self) -> dict[str, Any]:
@@ -46,7 +46,7 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
     observation, _ = env.reset(seed=seed)
     policy.reset()
     score = paper_score = collisions = far = backward = 0
-    progress_m = 0.0
+    progress_m = laps = 0.0
     for step in range(steps):
         action = policy(observation)
         observation, reward, terminated, truncated, info = env.step(action)
@@ -56,12 +56,12 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
         far += bool(info["far"])
         backward += action == 3
         progress_m += info["progress_delta"]
+        laps += info["progress_delta"] / env.unwrapped.track_length  # roads may change between episodes
         if terminated or truncated:
             observation, _ = env.reset()
             policy.reset()
         if progress is not None:
             progress(step)
-    length = env.unwrapped.track_length
     return EvalMetrics(
         steps=steps,
         score=float(score),
@@ -70,6 +70,6 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
         collisions_per_1000=1000.0 * collisions / steps,
         far_fraction=far / steps,
         progress_m=float(progress_m),
-        laps=float(progress_m / length),
+        laps=float(laps),
         backward_fraction=backward / steps,
     )

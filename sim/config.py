@@ -14,17 +14,26 @@ from robot_bridge.tomlconfig import ConfigError, check, check_positive
 class TrackConfig:
     """Which track, and the road around its centre line."""
 
-    name: str = "figure8"
+    name: str = "figure8"  # or "oval", or "random": a seeded random road
     arena_m: float = 3.0
     road_width_m: float = 0.60
     line_width_m: float = 0.03
     wall_height_m: float = 0.30
     map_resolution_m: float = 0.005
+    seed: int = -1  # the random road's seed; -1: a new road every episode, from a pool of random_roads
+    random_roads: int = 32  # roads in the pool that episodes draw from (each built once: 1.8 MB, 20 ms)
+    random_width_m: tuple[float, float] = (0.50, 0.70)  # each pooled road's width is drawn from this range
+    random_fraction: float = 0.0  # for a named track: the share of episodes on a pooled random road instead
 
     def validate(self, path: str) -> None:
-        from sim.track import TRACKS
+        from sim.track import RANDOM, TRACKS
 
-        check(self.name in TRACKS, f"{path}.name", f"unknown track {self.name!r} (known: {', '.join(sorted(TRACKS))})")
+        known = ", ".join(sorted([*TRACKS, RANDOM]))
+        check(self.name in TRACKS or self.name == RANDOM, f"{path}.name", f"unknown track {self.name!r} (known: {known})")
+        check(self.random_roads >= 1, f"{path}.random_roads", f"must be at least 1, got {self.random_roads}")
+        low, high = self.random_width_m
+        check(0.3 <= low <= high <= 1.0, f"{path}.random_width_m", f"must be a range within [0.3, 1.0] m, got [{low}, {high}]")
+        check(0.0 <= self.random_fraction <= 1.0, f"{path}.random_fraction", f"must be in [0, 1], got {self.random_fraction}")
         check_positive(self, path, "arena_m", "road_width_m", "line_width_m", "wall_height_m", "map_resolution_m")
         check(self.line_width_m < self.road_width_m, f"{path}.line_width_m", "must be narrower than the road")
         check(self.map_resolution_m <= 0.02, f"{path}.map_resolution_m", "must be at most 0.02 m to draw the line")

@@ -6,19 +6,21 @@ stepped here match N single simulations with the same seeds exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
+from functools import lru_cache
 from dataclasses import dataclass
 
 import numpy as np
 
 from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels, wheels_to_twist
 from sim.camera import NUM_CLASSES, CameraRig, palette
-from sim.config import RewardConfig, SimConfig
+from sim.config import RewardConfig, SimConfig, TrackConfig
 from sim.randomization import Conditions, ImageEffects, draw, exposed, moved_camera
 from sim.physics import PhysicsWorld, substeps_for
 from sim.sensors import RangeSensors
-from sim.track import build_track
+from sim.track import RANDOM, Track, build_track
 
 
 @dataclass
@@ -43,19 +45,42 @@ def rewards(config: RewardConfig, far, backward, collided, progress_delta) -> tu
     return reward, paper
 
 
+def varying_roads(track: TrackConfig) -> bool:
+    """Whether episodes draw their road from the pool of random roads."""
+    return (track.name == RANDOM and track.seed < 0) or track.random_fraction > 0
+
+
+def pooled_road(track: TrackConfig, k: int) -> TrackConfig:
+    """Road ``k`` of the pool: its shape from seed k, its width drawn once for it."""
+    width = np.random.default_rng([k, 0x3D7]).uniform(*track.random_width_m)
+    return dataclasses.replace(track, name=RANDOM, seed=k, road_width_m=round(float(width), 3), random_fraction=0.0)
+
+
+@lru_cache(maxsize=128)
+def _restart_points(track: Track, min_clearance_m: float) -> np.ndarray:
+    clearance = np.array([track.clearance(x, y) for x, y in track.centerline])
+    return np.flatnonzero(clearance >= min_clearance_m)
+
+
 class Simulation:
+    """N robots on one track; with varying roads (``varying_roads``), one robot whose road
+    changes with each episode (``RobotGroup`` steps N of them together)."""
+
     def __init__(self, config: SimConfig, num_robots: int = 1):
         self.config = config
         self.num_robots = num_robots
-        self.track = build_track(config.track)
+        self.varying_roads = varying_roads(config.track)
+        if self.varying_roads and num_robots != 1:
+            raise ValueError("a simulation whose road changes per episode holds one robot: step several with RobotGroup")
         self.actions = config.motion.table()
-        substeps = substeps_for(config.robot, *fastest_twist(config.drive), config.motion.period_s)
-        self.physics = PhysicsWorld(self.track, config.robot, num_robots, substeps)
+        self._substeps = substeps_for(config.robot, *fastest_twist(config.drive), config.motion.period_s)
+        self.track: Track | None = None
+        self._worlds: dict[Track, PhysicsWorld] = {}
+        self._use_track(build_track(pooled_road(config.track, 0) if config.track.name == RANDOM and config.track.seed < 0 else config.track))
         self.wheels = SlewLimiter(config.drive, (num_robots,))  # the wheels' speeds, m/s
         self.clamped = np.zeros(num_robots, np.int64)  # commands the robot's limits changed, per robot
         self._poses = np.zeros((num_robots, 3))
         randomization = config.randomization
-        self.cameras = CameraRig(config.cameras, config.robot, self.track, config.appearance, randomization.texture[1] > 0, num_robots)
         # Domain randomisation: each robot's conditions for its episode, drawn at its restarts
         # from a generator of its own (see sim.randomization), narrowed by randomization_scale.
         self.randomization_scale = 1.0
@@ -67,16 +92,27 @@ class Simulation:
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
         self._last_images = np.zeros((num_robots, *config.image_shape), np.uint8)
         self._has_last_image = np.zeros(num_robots, bool)
-        self.range_sensors = RangeSensors(config.ranges, config.robot, self.track)
         self.range_angles = self.range_sensors.angles
         self.track_index = np.zeros(num_robots, np.intp)
         self.progress = np.zeros(num_robots)  # metres along the road since the episode began
         self.episode_steps = np.zeros(num_robots, np.int64)
         self.ranges = np.full((num_robots, config.ranges.count), np.inf)
-        clearance = np.array([self.track.clearance(x, y) for x, y in self.track.centerline])
-        self._restart_indices = np.flatnonzero(clearance >= config.restart.min_clearance_m)
-        if len(self._restart_indices) == 0:
-            raise ValueError(f"no point of track {config.track.name!r} has {config.restart.min_clearance_m} m of clearance for restarts")
+
+    def _use_track(self, track: Track) -> None:
+        """Put the robots on ``track``: its walls, its camera maps, its range maps, its restarts."""
+        if track is self.track:
+            return
+        config = self.config
+        restarts = _restart_points(track, config.restart.min_clearance_m)
+        if len(restarts) == 0:
+            raise ValueError(f"no point of track {track.config.name!r} has {config.restart.min_clearance_m} m of clearance for restarts")
+        self.track, self._restart_indices = track, restarts
+        if track not in self._worlds:  # a pooled road's walls are built once for this robot
+            self._worlds[track] = PhysicsWorld(track, config.robot, self.num_robots, self._substeps)
+        self.physics = self._worlds[track]
+        textured = config.randomization.texture[1] > 0
+        self.cameras = CameraRig(config.cameras, config.robot, track, config.appearance, textured, self.num_robots)
+        self.range_sensors = RangeSensors(config.ranges, config.robot, track)
 
     def poses(self) -> np.ndarray:
         """(N, 3): x, y, heading of every robot (a view; copy to keep)."""
@@ -85,6 +121,8 @@ class Simulation:
     def restart(self, i: int, rng: np.random.Generator, seed: int | None = None) -> None:
         """Put robot ``i`` near the centre line, facing along it, far from the walls, in new
         conditions when randomisation is on; ``seed`` starts its conditions' sequence over."""
+        if self.varying_roads:
+            self._draw_road(rng, seed)
         if self.fixed_conditions is not None:
             self.set_conditions(i, self.fixed_conditions)
         elif self.config.randomization.enabled:
@@ -109,13 +147,24 @@ class Simulation:
         self._has_last_image[i] = False
         self.ranges[i] = self._read_ranges(np.array([i]), {i: rng})[0]
 
-    def _draw_conditions(self, i: int, rng: np.random.Generator, seed: int | None) -> None:
+    def _episode_rng(self, i: int, rng: np.random.Generator, seed: int | None) -> np.random.Generator:
+        """Robot i's generator of episode conditions: started over by a seed, else continued."""
         if seed is not None:
             self._condition_rngs[i] = np.random.default_rng([seed, 0x5EED])
         elif self._condition_rngs[i] is None:
             self._condition_rngs[i] = np.random.default_rng(int(rng.integers(2**63)))
+        return self._condition_rngs[i]
+
+    def _draw_road(self, rng: np.random.Generator, seed: int | None) -> None:
+        track, episode = self.config.track, self._episode_rng(0, rng, seed)
+        pooled = track.name == RANDOM or episode.random() < track.random_fraction
+        self._use_track(build_track(pooled_road(track, int(episode.integers(track.random_roads))) if pooled else track))
+        self.set_conditions(0, self.conditions[0])  # the new road's camera and palette, until new ones are drawn
+
+    def _draw_conditions(self, i: int, rng: np.random.Generator, seed: int | None) -> None:
         randomization = self.config.randomization.narrowed(self.randomization_scale)
-        self.set_conditions(i, draw(randomization, self._condition_rngs[i], NUM_CLASSES))
+        episode = self._episode_rng(i, rng, None if self.varying_roads else seed)
+        self.set_conditions(i, draw(randomization, episode, NUM_CLASSES))
 
     def set_conditions(self, i: int, conditions: Conditions) -> None:
         """Robot ``i`` drives in ``conditions`` from now on (a robustness test sets them itself)."""
@@ -207,9 +256,13 @@ class Simulation:
             "commands": self._commands.copy(),
             "last_images": self._last_images.copy(),
             "has_last_image": self._has_last_image.copy(),
+            "track": dataclasses.asdict(self.track.config),
         }
 
     def restore(self, snapshot: dict) -> None:
+        if self.varying_roads:
+            track = snapshot["track"]
+            self._use_track(build_track(TrackConfig(**{**track, "random_width_m": tuple(track["random_width_m"])})))
         for i, pose in enumerate(snapshot["poses"]):
             self.physics.place(i, *pose)
         self._poses = np.array(snapshot["poses"], dtype=np.float64)
@@ -269,3 +322,56 @@ class Simulation:
                 paper_reward=float(result.paper_reward[i]),
             )
         return info
+
+
+class RobotGroup:
+    """N robots, each a one-robot Simulation of its own, stepped together: for roads that change
+    with each robot's episodes. It answers what Simulation answers, for all N robots at once."""
+
+    def __init__(self, config: SimConfig, num_robots: int):
+        self.config, self.num_robots = config, num_robots
+        self.robots = [Simulation(config, 1) for _ in range(num_robots)]
+        self.actions = self.robots[0].actions
+
+    @property
+    def randomization_scale(self) -> float:
+        return self.robots[0].randomization_scale
+
+    @randomization_scale.setter
+    def randomization_scale(self, scale: float) -> None:
+        for robot in self.robots:
+            robot.randomization_scale = scale
+
+    def _gather(self, name: str) -> np.ndarray:
+        return np.concatenate([getattr(robot, name) for robot in self.robots])
+
+    ranges = property(lambda self: self._gather("ranges"))
+    progress = property(lambda self: self._gather("progress"))
+    episode_steps = property(lambda self: self._gather("episode_steps"))
+    clamped = property(lambda self: self._gather("clamped"))
+    track_lengths = property(lambda self: np.array([robot.track.length for robot in self.robots]))
+
+    def poses(self) -> np.ndarray:
+        return np.concatenate([robot.poses() for robot in self.robots])
+
+    def restart(self, i: int, rng: np.random.Generator, seed: int | None = None) -> None:
+        self.robots[i].restart(0, rng, seed)
+
+    def step(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
+        v, w = self.actions[actions].T
+        return self.step_velocities(v, w, rngs)
+
+    def step_velocities(self, v: np.ndarray, w: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
+        results = [robot.step_velocities(v[i : i + 1], w[i : i + 1], [rngs[i]]) for i, robot in enumerate(self.robots)]
+        return StepResult(*(np.concatenate([getattr(r, f.name) for r in results]) for f in dataclasses.fields(StepResult)))
+
+    def images(self, rngs: list[np.random.Generator], robots: np.ndarray | None = None) -> np.ndarray:
+        robots = np.arange(self.num_robots) if robots is None else robots
+        return np.concatenate([self.robots[i].images([rngs[i]]) for i in robots.tolist()])
+
+    def snapshot(self) -> dict:
+        return {"robots": [robot.snapshot() for robot in self.robots]}
+
+    def restore(self, snapshot: dict) -> None:
+        for robot, state in zip(self.robots, snapshot["robots"]):
+            robot.restore(state)

@@ -32,10 +32,24 @@ def checked_action(space: spaces.Discrete, action) -> int:
     return int(action)
 
 
+def track_overrides(track: str) -> dict[str, Any]:
+    """The [sim.track] keys a track's name sets: "figure8", "oval", "random" (a new random road
+    every episode) or "random:SEED" (that one road)."""
+    name, _, seed = track.partition(":")
+    if not seed:
+        return {"name": name, "seed": -1} if name == "random" else {"name": name}
+    try:
+        return {"name": name, "seed": int(seed)}
+    except ValueError:
+        from robot_bridge.tomlconfig import ConfigError
+
+        raise ConfigError(f"track: {track!r}: a random road's seed is a whole number, e.g. random:7") from None
+
+
 def resolve_config(config: SimConfig | None, track: str | None) -> SimConfig:
     config = config or SimConfig()
     if track is not None and track != config.track.name:
-        config = replace(config, {"track": {"name": track}})
+        config = replace(config, {"track": track_overrides(track)})
     return config
 
 

@@ -81,7 +81,59 @@ def oval(radius: float = 0.6, straight: float = 1.0) -> np.ndarray:
     )
 
 
+def random_road(seed: int, arena: float, width: float) -> np.ndarray:
+    """A seeded random closed road that fits the arena: a smooth loop (even seeds) or a figure 8
+    crossing itself once (odd seeds), its shape a few random harmonics, tried until it is valid:
+    curves no tighter than the robot can follow and no two parts of the road closer than
+    a road's width, but at the 8's crossing."""
+    rng = np.random.default_rng([seed, 0x40AD])
+    crossing = seed % 2 == 1
+    margin = width / 2 + 0.04
+    for _ in range(200):
+        if crossing:  # the paper's 8 with loops of another size, spacing and slant
+            radius = rng.uniform(0.42, 0.62)
+            points = figure8(radius, radius + rng.uniform(0.12, 0.35), rng.uniform(0.0, 180.0))
+        else:
+            t = np.linspace(0.0, 2 * math.pi, 1200, endpoint=False)
+            radius = 1.0 + sum(rng.uniform(0.0, 0.22 / k) * np.cos(k * t + rng.uniform(0, 2 * math.pi)) for k in (2, 3, 4))
+            points = np.stack([radius * np.cos(t), radius * np.sin(t) * rng.uniform(0.65, 1.0)], axis=1)
+            angle = rng.uniform(0, math.pi)
+            points = points @ np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]]).T
+        t = np.linspace(0.0, 2 * math.pi, len(points), endpoint=False)
+        points = points + sum(rng.uniform(0.0, 0.03) * np.stack([np.cos(k * t + rng.uniform(0, 6.3)), np.sin(k * t + rng.uniform(0, 6.3))], 1) for k in (3, 5))
+        span = (points.max(axis=0) - points.min(axis=0)).max()
+        fit = (arena - 2 * margin) / span
+        points = (points - points.min(axis=0)) * (min(fit, 1.0) if crossing else fit * rng.uniform(0.8, 1.0))
+        if _valid_road(_resample(points), width, crossing):
+            return points
+    raise ValueError(f"random road {seed}: no valid road of width {width} m fits a {arena} m arena")
+
+
+def _valid_road(points: np.ndarray, width: float, crossing: bool) -> bool:
+    step = SAMPLE_SPACING_M
+    ahead = np.roll(points, -1, axis=0) - points
+    heading = np.unwrap(np.arctan2(ahead[:, 1], ahead[:, 0]))
+    turn = np.abs(np.diff(np.concatenate([heading, heading[:1] + 2 * math.pi * round((heading[-1] - heading[0]) / (2 * math.pi))])))
+    if turn.max() / step > 1.0 / (width / 2 + 0.10):  # the inner wall would leave no room to turn
+        return False
+    sub = points[::4]
+    n = len(sub)
+    apart = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])
+    apart = np.minimum(apart, n - apart) * 4 * step  # metres along the road between two points
+    distance = np.hypot(*(sub[:, None, :] - sub[None, :, :]).transpose(2, 0, 1))
+    close = (distance < width + 0.15) & (apart > 2.5 * width)
+    if not crossing:
+        return not close.any()
+    # an 8: the only close parts are the two branches passing through one crossing
+    where = np.argwhere(close)
+    if len(where) == 0:
+        return False
+    centre = sub[where[np.argmin(distance[close])][0]]
+    return bool((np.hypot(*(sub[where[:, 0]] - centre).T) < 1.6 * width).all())
+
+
 TRACKS: dict[str, Callable[[], np.ndarray]] = {"figure8": figure8, "oval": oval}
+RANDOM = "random"  # a seeded random road (TrackConfig.seed), or a new one every episode
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,10 +242,16 @@ def _fill(image: np.ndarray, ring: np.ndarray, value: int, res: float) -> None:
     cv2.fillPoly(image, [pts], value, lineType=cv2.LINE_8, shift=shift)
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=72)  # the tracks of a run and, for random roads, its pool of them
 def build_track(config: TrackConfig) -> Track:
     """Geometry (shapely) and raster maps (OpenCV) for ``config``; cached, tracks are immutable."""
-    centerline = _resample(_centred(TRACKS[config.name](), config.arena_m))
+    if config.name == RANDOM:
+        if config.seed < 0:
+            raise ValueError("a random track is built for one seed: the simulation draws one per episode")
+        shape = random_road(config.seed, config.arena_m, config.road_width_m)
+    else:
+        shape = TRACKS[config.name]()
+    centerline = _resample(_centred(shape, config.arena_m))
     closed = np.vstack([centerline, centerline[:1]])
     arc_length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
     length = float(arc_length[-1])
@@ -205,6 +263,8 @@ def build_track(config: TrackConfig) -> Track:
     road = LineString(closed).buffer(config.road_width_m / 2, quad_segs=32).intersection(arena)
     if not isinstance(road, Polygon):
         raise ValueError(f"track {config.name!r}: the road is not one connected region")
+    if config.name == RANDOM:  # walls of fewer segments (within 2 mm): a pool of roads builds fast
+        road = road.simplify(0.002)
     walls = (np.asarray(road.exterior.coords), *(np.asarray(r.coords) for r in road.interiors))
 
     n = int(round(config.arena_m / config.map_resolution_m))

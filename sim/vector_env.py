@@ -17,7 +17,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from sim.config import SimConfig
-from sim.core import Simulation
+from sim.core import RobotGroup, Simulation, varying_roads
 from sim.env import observation_space, resolve_config
 
 
@@ -29,12 +29,17 @@ class VectorRoadEnv(gym.vector.VectorEnv):
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         self.config = resolve_config(config, track)
         self.num_envs = num_envs
-        self.sim = Simulation(self.config, num_envs)
+        self.sim = RobotGroup(self.config, num_envs) if varying_roads(self.config.track) else Simulation(self.config, num_envs)
         self.single_observation_space = observation_space(self.config)
         self.single_action_space = spaces.Discrete(4)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.rngs = [seeding.np_random()[0] for _ in range(num_envs)]
+
+    @property
+    def track_lengths(self) -> np.ndarray:
+        """Each robot's road length (m): they differ where episodes draw their roads."""
+        return self.sim.track_lengths if isinstance(self.sim, RobotGroup) else np.full(self.num_envs, self.sim.track.length)
 
     def _observations(self) -> dict[str, np.ndarray]:
         return {"camera": self.sim.images(self.rngs), "range": self.sim.ranges.astype(np.float32)}
@@ -43,7 +48,7 @@ class VectorRoadEnv(gym.vector.VectorEnv):
         return {
             "pose": self.sim.poses(),
             "progress": self.sim.progress.copy(),
-            "laps": self.sim.progress / self.sim.track.length,
+            "laps": self.sim.progress / self.track_lengths,
         }
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robot_bridge.tomlconfig import ConfigError, from_dict
-from sim import RoadEnv, SimConfig
+from sim import RoadEnv, SimConfig, VectorRoadEnv
 from sim.camera import PALETTE
 from sim.config import AppearanceConfig, CameraConfig, RandomizationConfig
 from sim.randomization import ROBUST_RANGES, Conditions
@@ -239,3 +239,59 @@ def test_a_calibrated_lens_renders_like_the_pinhole_it_describes():
     assert np.array_equal(_view(config=calibrated), _view())
     barrel = SimConfig(cameras=(CameraConfig(fx=ideal.fx, fy=ideal.fy, cx=ideal.cx, cy=ideal.cy, distortion=(-0.3, 0.05, 0.0, 0.0, 0.0)),))
     assert not np.array_equal(_view(config=barrel), _view())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_random_road_is_seeded_smooth_fits_the_arena_and_crosses_itself_when_odd(seed):
+    import shapely
+
+    from sim.config import TrackConfig
+    from sim.track import build_track
+
+    config = TrackConfig(name="random", seed=seed, road_width_m=0.55)
+    track = build_track(config)
+    assert np.array_equal(track.centerline, build_track(TrackConfig(name="random", seed=seed, road_width_m=0.55)).centerline)
+    lo_x, lo_y, hi_x, hi_y = track.road.bounds
+    assert 0 < lo_x and 0 < lo_y and hi_x < 3 and hi_y < 3
+    assert len(track.walls) == (3 if seed % 2 else 2)  # an 8 has two holes, a loop one
+    # away from any crossing the road is its width wide: no two parts of it merged
+    far_from_crossing = 0
+    for x, y in track.centerline[::15]:
+        others = np.hypot(*(track.centerline - (x, y)).T)
+        if (others[np.abs(np.arange(len(others)) - int(np.argmin(others))) > 150] < 0.7).any():
+            continue
+        assert track.road.boundary.distance(shapely.Point(x, y)) == pytest.approx(0.275, abs=0.012)
+        far_from_crossing += 1
+    assert far_from_crossing > 20
+
+
+def test_random_roads_change_with_the_episode_and_an_episodes_road_is_fixed_by_its_seed():
+    env = RoadEnv(track="random")
+    lengths = []
+    for seed in (0, 1, 2, 0):
+        env.reset(seed=seed)
+        lengths.append(env.track_length)
+    assert lengths[0] == lengths[3] and len(set(lengths)) >= 2
+    widths = {env.sim.track.config.road_width_m for _ in range(12) if env.reset() is not None}
+    assert len(widths) >= 3 and all(0.5 <= w <= 0.7 for w in widths)
+    one = RoadEnv(track="random:5")
+    one.reset(seed=0)
+    first = one.track_length
+    one.reset(seed=1)
+    assert one.track_length == first and one.sim.track.config.seed == 5
+
+
+def test_a_vector_env_on_random_roads_resumes_exactly_from_its_state():
+    config = from_dict(SimConfig, {"track": {"name": "random", "random_roads": 4}, "randomization": ROBUST_RANGES})
+    env = VectorRoadEnv(3, config)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).integers(0, 4, (120, 3))
+    for batch in actions[:60]:
+        env.step(batch)
+    state = env.get_state()
+    ahead = [env.step(batch)[0]["camera"] for batch in actions[60:]]
+    other = VectorRoadEnv(3, config)
+    other.reset(seed=99)
+    other.set_state(state)
+    again = [other.step(batch)[0]["camera"] for batch in actions[60:]]
+    assert all(np.array_equal(a, b) for a, b in zip(ahead, again))

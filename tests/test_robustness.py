@@ -24,7 +24,7 @@ def test_the_bar_needs_progress_far_steps_and_few_collisions():
 def test_the_standard_suite_has_at_least_25_named_conditions_in_every_group_that_build():
     names = [c.name for c in robustness.SUITE]
     assert len(names) >= 25 and len(set(names)) == len(names)
-    assert {c.group for c in robustness.SUITE} >= {"lighting", "lens", "world", "camera", "actuation", "latency", "combined"}
+    assert {c.group for c in robustness.SUITE} >= {"lighting", "lens", "world", "tracks", "camera", "actuation", "latency", "combined"}
     for condition in robustness.SUITE:
         condition.sim_config()
         condition.conditions()

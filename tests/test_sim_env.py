@@ -117,13 +117,17 @@ def test_following_the_centre_line_counts_one_lap_through_the_crossing():
     assert simulation.progress[0] / track.length == pytest.approx(1.0, abs=1e-6)
 
 
-@pytest.mark.parametrize("randomized", [False, True], ids=["plain", "randomised"])
-def test_batched_env_equals_single_envs_with_the_same_seeds(randomized):
+@pytest.mark.parametrize("world", ["plain", "randomised", "random roads"])
+def test_batched_env_equals_single_envs_with_the_same_seeds(world):
     from sim.randomization import ROBUST_RANGES
 
     n, steps = 4, 300
     seeds = [10, 11, 12, 13]
-    config = from_dict(SimConfig, {"randomization": ROBUST_RANGES}) if randomized else SimConfig()
+    config = {
+        "plain": SimConfig(),
+        "randomised": from_dict(SimConfig, {"randomization": ROBUST_RANGES}),
+        "random roads": from_dict(SimConfig, {"track": {"random_fraction": 0.5, "random_roads": 4}, "randomization": ROBUST_RANGES}),
+    }[world]
     vector = VectorRoadEnv(n, config)
     singles = [RoadEnv(config) for _ in range(n)]
     rng = np.random.default_rng(0)
