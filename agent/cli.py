@@ -699,9 +699,10 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="drive a robot (simulated or real) with an exported model; no torch needed",
         description="Subscribes camera and scan, decides with onnxruntime on every new frame, publishes cmd_vel. "
-        "Stops the robot when frames stop, and on Ctrl-C or SIGTERM.",
+        "Stops the robot when frames stop, and on Ctrl-C or SIGTERM. On a real robot, start from models/robust.onnx "
+        "(trained in a randomised world; docs/sim-to-real.md): models/fast.onnx drives only the simulator's clean world.",
     )
-    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export'")
+    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export' (a real robot: models/robust.onnx)")
     add_session_arguments(p)
     p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1; 2 decides about 0.1 ms sooner where a core is free)")
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many decisions")
@@ -767,6 +768,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Which extra of pyproject.toml brings each optional import, for a message instead of a traceback.
+EXTRA_OF_MODULE = {
+    "torch": "train", "onnx": "train", "onnxscript": "train", "tensorboard": "train", "matplotlib": "train",
+    "gymnasium": "sim", "pymunk": "sim", "shapely": "sim", "gpiozero": "pi", "smbus2": "pi",
+}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -783,6 +791,12 @@ def main(argv: list[str] | None = None) -> int:
             args.func(args)
     except UserError as error:
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as error:
+        extra = EXTRA_OF_MODULE.get((error.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        print(f'dqnbot {args.command} needs the {extra} extra: pip install "dqnbot[{extra}]"', file=sys.stderr)
         return 2
     except OSError as error:  # a file that cannot be read or written, a full disk: in the system's words
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)

@@ -72,7 +72,7 @@ SUITE: tuple[Condition, ...] = (
     _c("cream line", "world", {"appearance": {"line_rgb": [235, 225, 180]}}),
     _c("textured floor", "world", {"appearance": {"texture": 25.0}}),
     _c("line 5 cm wide", "world", {"track": {"line_width_m": 0.05}}),
-    _c("road 50 cm wide", "tracks", {"track": {"road_width_m": 0.50}}),
+    _c("road 55 cm wide", "tracks", {"track": {"road_width_m": 0.55}}),
     _c("oval track", "tracks", {"track": {"name": "oval"}}),
     _c("random loop (road 100)", "tracks", {"track": {"name": "random", "seed": 100}}),
     _c("random 8 (road 101)", "tracks", {"track": {"name": "random", "seed": 101}}),

@@ -1,8 +1,11 @@
-"""Does the fast preset learn to drive, and how fast? Several seeds, each on a wall-time budget.
+"""Does a preset learn to drive, and how fast? Several seeds, each on a wall-time budget.
 
 The bar: one evaluation of 5,000 steps with at least 90 % far steps, at most 2 collisions per
-1,000 steps and at least 50 m of forward progress along the road. Prints one JSON line per
-seed and a summary line; writes the curves to a PNG.
+1,000 steps and at least 50 m of forward progress along the road. With ``--suite``, each seed's
+best network then goes through the robustness suite (``dqnbot robustness``): the robust
+preset's goal is a network that drives in at least 90 % of its conditions and meets the bar on
+the plain figure-8. Prints one JSON line per seed and a summary line; writes the curves to a
+PNG. Runs resume: a second call continues each seed to ``--minutes``.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ def meets_bar(row: dict) -> bool:
     return float(row["far_fraction"]) >= 0.9 and float(row["collisions_per_1000"]) <= 2.0 and float(row["progress_m"]) >= 50.0
 
 
-def plot(runs: dict[int, list[dict]], out: Path) -> None:
+def plot(runs: dict[int, list[dict]], out: Path, preset: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -42,9 +45,27 @@ def plot(runs: dict[int, list[dict]], out: Path) -> None:
         ax.set_xlabel("wall time (min)")
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.suptitle("fast preset: evaluations during training, one 2-core CPU")
+    fig.suptitle(f"{preset} preset: evaluations during training, one 2-core CPU")
     fig.tight_layout()
     fig.savefig(out, dpi=100)
+
+
+def robustness_of(run_dir: Path, suite: str, workers: int) -> dict:
+    """The run's best network through the suite, kept in the run folder once its training is done."""
+    from agent import robustness
+
+    done = run_dir / f"suite-{suite}.json"
+    if done.exists() and done.stat().st_mtime >= (run_dir / "best.pt").stat().st_mtime:
+        rows = json.loads(done.read_text())["rows"]
+    else:
+        rows = robustness.run_suite([str(run_dir)], robustness.SUITES[suite], workers=workers)
+        robustness.write_json(rows, done)
+    drives = sum(r["drives"] for r in rows)
+    plain = next(r for r in rows if r["condition"] == "plain figure-8")
+    return {
+        "suite_drives": drives, "suite_conditions": len(rows), "plain_drives": plain["drives"], "plain_progress_m": round(plain["progress_m"], 1),
+        "failed": [r["condition"] for r in rows if not r["drives"]], "robust": plain["drives"] and drives >= 0.9 * len(rows),
+    }  # fmt: skip
 
 
 def main() -> None:
@@ -54,16 +75,19 @@ def main() -> None:
     parser.add_argument("--out", default="runs/learning-curve", help="folder for the runs")
     parser.add_argument("--png", default="docs/img/fast_preset_learning.png")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--preset", default="fast", help="fast (default) or robust")
+    parser.add_argument("--suite", choices=("standard", "tiny"), help="score each seed's best network with this robustness suite")
+    parser.add_argument("--workers", type=int, default=2, help="processes for the suite")
     args = parser.parse_args()
 
     from agent.config import preset
     from agent.train import train
 
     runs: dict[int, list[dict]] = {}
-    reached = 0
+    reached = robust = 0
     for seed in args.seeds:
         run_dir = Path(args.out) / f"seed{seed}"
-        config = preset("fast", {"seed": seed, "max_minutes": args.minutes})
+        config = preset(args.preset, {"seed": seed, "max_minutes": args.minutes})
         resume = (run_dir / "checkpoint.pt").exists()  # a run from an earlier call continues to --minutes
         result = train(config, run_dir, device=args.device, resume=resume, show_progress=False, extend={"max_minutes": args.minutes})
         with open(run_dir / "evals.csv") as f:
@@ -72,8 +96,10 @@ def main() -> None:
         first = next((r for r in rows if meets_bar(r)), None)
         reached += first is not None
         best = max(rows, key=lambda r: float(r["paper_score"])) if rows else {}
+        suite = robustness_of(run_dir, args.suite, args.workers) if args.suite else {}
+        robust += bool(suite.get("robust"))
         print(json.dumps({
-            "bench": "learning_curve", "seed": seed, "minutes": args.minutes,
+            "bench": "learning_curve", "preset": args.preset, "seed": seed, "minutes": args.minutes, **suite,
             "bar_reached_s": float(first["wall_s"]) if first else None,
             "bar_eval": {k: first[k] for k in ("far_fraction", "collisions_per_1000", "progress_m", "laps")} if first else None,
             "evals_at_bar": sum(map(meets_bar, rows)), "evals": len(rows),
@@ -81,9 +107,11 @@ def main() -> None:
             "env_steps_per_s": round(result.env_steps_per_s, 1), "updates_per_s": round(result.updates_per_s, 1),
         }), flush=True)  # fmt: skip
     Path(args.png).parent.mkdir(parents=True, exist_ok=True)
-    plot(runs, Path(args.png))
+    plot(runs, Path(args.png), args.preset)
     at_bar = sum(sum(map(meets_bar, rows)) for rows in runs.values())
     summary = f"{reached}/{len(args.seeds)} seeds reached the bar; {at_bar} of {sum(map(len, runs.values()))} evaluations at it"
+    if args.suite:
+        summary += f"; {robust}/{len(args.seeds)} seeds' best networks drive in at least 90 % of the {args.suite} suite and on the plain figure-8"
     print(json.dumps({"bench": "learning_curve", "summary": summary, **describe(), "png": args.png}))
 
 

@@ -177,6 +177,8 @@ def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -
     ok = True
     try:
         hardware = hardware_factory(config)
+    except ModuleNotFoundError:  # the pi extra is not installed: the command says which to install
+        raise
     except Exception as error:
         print(f"FAILED: {error}", file=out)
         return False

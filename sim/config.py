@@ -22,7 +22,7 @@ class TrackConfig:
     map_resolution_m: float = 0.005
     seed: int = -1  # the random road's seed; -1: a new road every episode, from a pool of random_roads
     random_roads: int = 32  # roads in the pool that episodes draw from (each built once: 1.8 MB, 20 ms)
-    random_width_m: tuple[float, float] = (0.50, 0.70)  # each pooled road's width is drawn from this range
+    random_width_m: tuple[float, float] = (0.55, 0.70)  # each pooled road's width is drawn from this range
     random_fraction: float = 0.0  # for a named track: the share of episodes on a pooled random road instead
 
     def validate(self, path: str) -> None:

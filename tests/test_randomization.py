@@ -273,7 +273,7 @@ def test_random_roads_change_with_the_episode_and_an_episodes_road_is_fixed_by_i
         lengths.append(env.track_length)
     assert lengths[0] == lengths[3] and len(set(lengths)) >= 2
     widths = {env.sim.track.config.road_width_m for _ in range(12) if env.reset() is not None}
-    assert len(widths) >= 3 and all(0.5 <= w <= 0.7 for w in widths)
+    assert len(widths) >= 3 and all(0.55 <= w <= 0.7 for w in widths)
     one = RoadEnv(track="random:5")
     one.reset(seed=0)
     first = one.track_length
