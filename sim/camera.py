@@ -180,7 +180,8 @@ class CameraRig:
         """Per camera, (N, H, W) classes at its capture size, each robot through its own mount."""
         if self.mounts is None or not self.mounted[robots].any():
             return [camera.render(poses, self.class_map) for camera in self.cameras]
-        return [camera.render(poses, self.class_map, stack.take(robots)) for camera, stack in zip(self.cameras, self.mounts)]
+        every = len(robots) == self.num_robots and bool((robots == np.arange(self.num_robots)).all())
+        return [camera.render(poses, self.class_map, stack if every else stack.take(robots)) for camera, stack in zip(self.cameras, self.mounts)]
 
     def classes(self, poses: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """(N, H, W) classes at the capture size, the cameras side by side, seen from poses (N, 3)."""

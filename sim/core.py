@@ -185,12 +185,12 @@ class Simulation:
         ranges = self.range_sensors.read(self.poses()[robots])
         cfg = self.config.ranges
         for k, i in enumerate(robots):
-            std = self.config.noise.range_std_m + self.conditions[i].range_noise_m
+            c = self.conditions[i]
+            std = self.config.noise.range_std_m + c.range_noise_m
             if std > 0:
-                finite = np.isfinite(ranges[k])
-                ranges[k, finite] = np.maximum(ranges[k, finite] + rngs[i].normal(0.0, std, int(finite.sum())), cfg.min_m)
-            if self.conditions[i].range_dropout > 0:
-                ranges[k, rngs[i].random(cfg.count) < self.conditions[i].range_dropout] = np.inf
+                ranges[k] = np.maximum(ranges[k] + rngs[i].normal(0.0, std, cfg.count), cfg.min_m)  # inf stays inf
+            if c.range_dropout > 0:
+                ranges[k, rngs[i].random(cfg.count) < c.range_dropout] = np.inf
         ranges[ranges > cfg.max_m] = np.inf
         return ranges
 

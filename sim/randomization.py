@@ -147,12 +147,14 @@ class ImageEffects:
         out *= 1.0 - vignette[which, None, None, None] * self.corner_falloff
         for k, i in enumerate(which):
             if blur[i] > 0.05:
-                out[k] = cv2.GaussianBlur(out[k], (0, 0), blur[i], borderType=cv2.BORDER_REFLECT)
+                out[k] = cv2.GaussianBlur(out[k], (0, 0), blur[i], borderType=cv2.BORDER_REPLICATE)
             if noise[i] > 0:
                 start = int(rngs[i].integers(len(self.noise_bank) - self.frame_size))
                 out[k] += np.float32(noise[i]) * self.noise_bank[start : start + self.frame_size].reshape(out.shape[1:])
-        np.rint(out, out=out)
-        images[which] = np.clip(out, 0, 255).astype(np.uint8)
+        np.clip(out, 0.0, 255.0, out=out)
+        out += 0.5  # rounds to the nearest level as it is cast
+        images[which] = out.astype(np.uint8)
+
 
 
 # The robust preset's ranges: at least as wide as gym-duckietown's, donkeycar's and Tobin et
