@@ -157,6 +157,7 @@ class CameraRig:
         self.cameras = [Camera(c, robot, track) for c in cameras]
         self.mounts: list[Geometry] | None = None  # per camera, every robot's geometry stacked, once one is mounted
         self.mounted = np.zeros(num_robots, bool)
+        self.appearance = appearance
         self.class_map = textured_class_map(track, appearance) if textured or appearance.texture > 0 else None
         self.palette = palette(appearance)
         self.palettes: np.ndarray | None = None  # (num_robots, NUM_CLASSES, 3), once a robot is painted
@@ -172,6 +173,9 @@ class CameraRig:
         self.mounted[robot] = cameras is not None
 
     def paint(self, robot: int, colours: np.ndarray) -> None:
+        """Robot ``robot`` sees in ``colours`` (NUM_CLASSES, 3) from now on."""
+        if self.class_map is None and (colours[TEXTURED_FLOOR:] != colours[FLOOR]).any():  # a floor pattern, from now on
+            self.class_map = textured_class_map(self.track, self.appearance)
         if self.palettes is None:
             self.palettes = np.repeat(self.palette[None], self.num_robots, axis=0)
         self.palettes[robot] = colours

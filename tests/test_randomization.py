@@ -295,3 +295,64 @@ def test_a_vector_env_on_random_roads_resumes_exactly_from_its_state():
     other.set_state(state)
     again = [other.step(batch)[0]["camera"] for batch in actions[60:]]
     assert all(np.array_equal(a, b) for a, b in zip(ahead, again))
+
+
+def _offsets(**given) -> dict:
+    from sim.config import CAMERA_KEYS
+
+    return {key: given.get(key, 1.0 if key == "hfov_scale" else 0.0) for key in CAMERA_KEYS}
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    return image.astype(float).mean(axis=2)
+
+
+def test_each_image_parameter_does_what_it_says():
+    plain = _view(Conditions())
+    assert _gray(_view(Conditions(contrast=0.5))).std() < 0.6 * _gray(plain).std()
+    warm = _view(Conditions(channel_gain=np.array([1.3, 1.0, 0.7])))
+    assert warm[..., 0].mean() > plain[..., 0].mean() + 10 and warm[..., 2].mean() < plain[..., 2].mean() - 10
+    env = RoadEnv(track="oval")
+    env.reset(seed=0)
+    env.sim.set_conditions(0, Conditions(noise_std=8.0))
+    _straight_start(env)
+    a, b = (env.sim.images([np.random.default_rng(k)])[0].astype(float) for k in (1, 2))
+    assert 8.0 < np.std(a - b) < 14.0  # two frames' noise: sqrt(2) x 8, less what clipping takes
+    sharp = np.abs(np.diff(_gray(plain), axis=1)).max()
+    assert np.abs(np.diff(_gray(_view(Conditions(blur_px=1.0))), axis=1)).max() < 0.7 * sharp
+    dark = _gray(_view(Conditions(vignette=0.5)))
+    assert dark[:3, :3].mean() < 0.8 * _gray(plain)[:3, :3].mean() + 1 and abs(dark[14:16, 24:26].mean() - _gray(plain)[14:16, 24:26].mean()) < 8
+    shifted = _view(Conditions(colour_shift=np.full((13, 3), 40.0)))
+    assert shifted.astype(int).mean() > plain.astype(int).mean() + 30
+    assert len(np.unique(_view(Conditions(texture=30.0), SimConfig(appearance=AppearanceConfig(texture_scale_m=0.03)))[..., 0])) > len(np.unique(plain[..., 0]))
+
+
+def test_each_mount_parameter_moves_the_view_as_it_says():
+    def floor_share(**offsets) -> float:
+        image = _view(Conditions(camera_offsets=_offsets(**offsets)))
+        return float((image.max(axis=2) > 20).mean())  # anything but the black walls
+
+    def line_pixels(**offsets) -> int:
+        image = _view(Conditions(camera_offsets=_offsets(**offsets)))
+        return int((image == 255).all(axis=2).sum())
+
+    level = floor_share()
+    assert floor_share(camera_pitch_deg=7.0) > level > floor_share(camera_pitch_deg=-7.0)  # pitched down: more floor
+    assert floor_share(camera_height_m=0.035) != level and floor_share(camera_forward_m=0.02) != level
+    assert line_pixels(hfov_scale=0.8) > line_pixels() > line_pixels(hfov_scale=1.2)  # a narrower view: the line looks wider
+
+
+def test_wheel_bias_and_range_noise_act_on_the_robot():
+    env = RoadEnv(track="oval")
+    env.reset(seed=0)
+    env.sim.set_conditions(0, Conditions(wheel_bias_m_s=np.array([0.02, -0.02])))
+    _straight_start(env)
+    start = env.sim.poses()[0, 2]
+    for _ in range(8):
+        env.step(0)
+    assert env.sim.poses()[0, 2] < start - 0.05  # the left wheel runs faster: the robot veers right
+    quiet = env.sim.range_sensors.read(env.sim.poses()[:1])[0]
+    env.sim.set_conditions(0, Conditions(range_noise_m=0.02))
+    noisy = env.sim._read_ranges(np.array([0]), [np.random.default_rng(0)])[0]
+    finite = np.isfinite(quiet) & np.isfinite(noisy)
+    assert finite.sum() >= 4 and 0.003 < np.abs(noisy[finite] - quiet[finite]).mean() < 0.05
