@@ -47,7 +47,10 @@ def model_spec(config: TrainConfig, payload: dict) -> ModelSpec:
         cameras=[c.name for c in config.sim.cameras],
         frame_stack=config.observation.frame_stack,
         frame_shape=list(frame_shape),
-        preprocessing="rgb8 -> gray (77 R + 150 G + 29 B) >> 8 -> resize INTER_AREA to frame_shape if it differs -> stack the last k frames, oldest first, uint8",
+        preprocessing="rgb8 -> gray (77 R + 150 G + 29 B) >> 8 -> resize INTER_AREA to frame_shape if it differs"
+        + (" -> cv2.equalizeHist" if config.observation.equalize else "")
+        + " -> stack the last k frames, oldest first, uint8",
+        equalize=config.observation.equalize,
         actions=[{"name": name, "linear": float(v), "angular": float(w)} for name, (v, w) in zip(ACTION_NAMES, table)],
         period_s=config.sim.motion.period_s,
         range_count=config.sim.ranges.count,

@@ -1,8 +1,8 @@
 """The observation pipeline, numpy only: training and the robot runtime share it unchanged.
 
 Camera RGB -> gray (ITU-R BT.601 weights, integer arithmetic) -> resized to the model's input
-if it differs -> the last ``k`` frames stacked, uint8 (N, k, H, W). A new episode's stack
-starts as k copies of its first frame.
+if it differs -> optionally histogram-equalised -> the last ``k`` frames stacked, uint8
+(N, k, H, W). A new episode's stack starts as k copies of its first frame.
 """
 
 from __future__ import annotations
@@ -20,6 +20,9 @@ class ObservationConfig:
     frame_stack: int = 4
     height: int = 0  # model input size; 0 keeps the camera's
     width: int = 0
+    # Each gray frame histogram-equalised (OpenCV's equalizeHist): any gain, contrast or gamma
+    # that keeps the gray levels apart leaves the frame the network sees unchanged.
+    equalize: bool = False
 
     def validate(self, path: str) -> None:
         # The replay buffer interleaves a stack's frames with OpenCV, which takes up to 512 channels.
@@ -45,10 +48,12 @@ class Preprocessor:
     def __call__(self, images: np.ndarray) -> np.ndarray:
         """(N, H, W, 3) uint8 -> (N, h, w) uint8."""
         gray = to_gray(images)
-        if gray.shape[1:] == self.frame_shape:
-            return gray
-        h, w = self.frame_shape
-        return np.stack([cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA) for g in gray])
+        if gray.shape[1:] != self.frame_shape:
+            h, w = self.frame_shape
+            gray = np.stack([cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA) for g in gray])
+        if self.config.equalize:
+            gray = np.stack([cv2.equalizeHist(g) for g in gray])
+        return gray
 
 
 class RobotFrames:

@@ -46,7 +46,7 @@ class OnnxPolicy:
         self.spec = ModelSpec.from_metadata(self.session.get_modelmeta().custom_metadata_map, str(path))
         self.input_name = self.session.get_inputs()[0].name
         h, w = self.spec.frame_shape
-        self.frames = RobotFrames(ObservationConfig(self.spec.frame_stack, h, w), tuple(self.spec.image_shape))
+        self.frames = RobotFrames(ObservationConfig(self.spec.frame_stack, h, w, self.spec.equalize), tuple(self.spec.image_shape))
         self.table = np.array([[a["linear"], a["angular"]] for a in self.spec.actions])
 
     def q_values(self, stacks: np.ndarray) -> np.ndarray:

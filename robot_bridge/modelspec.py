@@ -7,7 +7,7 @@ plain strings for tools that list metadata (Netron, ``onnx`` itself).
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 
 from robot_bridge.errors import UserError
 
@@ -38,6 +38,7 @@ class ModelSpec:
     score: float | None
     dqnbot_version: str
     config_digest: str
+    equalize: bool = False  # each gray frame histogram-equalised before stacking (models from before it lack the key)
     format: int = FORMAT
 
     def metadata(self) -> dict[str, str]:
@@ -53,7 +54,7 @@ class ModelSpec:
             data = json.loads(metadata[METADATA_KEY])
         except json.JSONDecodeError:
             raise ModelError(f"{source}: dqnbot metadata is not valid JSON") from None
-        missing = [f.name for f in fields(cls) if f.name not in data and f.name != "format"]
+        missing = [f.name for f in fields(cls) if f.name not in data and f.default is MISSING]
         if missing:
             raise ModelError(f"{source}: dqnbot metadata lacks {', '.join(missing)}")
         if data.get("format", FORMAT) != FORMAT:

@@ -29,6 +29,22 @@ def test_td_targets_on_hand_made_transitions():
     assert double.tolist() == [10.0 + 0.5 * 2.0, -20.0, 0.0 + 0.5 * -4.0]
 
 
+def test_an_equalised_frame_is_the_same_under_any_exposure_that_keeps_gray_levels_apart():
+    from sim import RoadEnv
+    from sim.randomization import Conditions
+
+    equalize = Preprocessor(ObservationConfig(equalize=True), (30, 50, 3))
+    plain = Preprocessor(ObservationConfig(), (30, 50, 3))
+    env = RoadEnv()
+    env.reset(seed=0)
+    reference = env.sim.images([np.random.default_rng(0)])
+    for conditions in (Conditions(brightness=1.4), Conditions(gamma=1.6), Conditions(contrast=0.6), Conditions(brightness=0.6, gamma=0.7)):
+        env.sim.set_conditions(0, conditions)
+        exposed = env.sim.images([np.random.default_rng(0)])
+        assert not np.array_equal(plain(exposed), plain(reference))
+        assert np.array_equal(equalize(exposed), equalize(reference))
+
+
 def test_gray_matches_opencv_and_stacks_start_with_copies():
     import cv2
 

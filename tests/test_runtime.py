@@ -77,7 +77,7 @@ def test_shipped_model_describes_itself():
     assert spec.image_shape == [30, 50, 3] and spec.frame_stack == 4 and spec.frame_shape == [30, 50]
     assert [a["name"] for a in spec.actions] == ["forward", "turn_right", "turn_left", "backward"]
     assert spec.actions[0]["linear"] == pytest.approx(0.25) and spec.actions[1]["angular"] == pytest.approx(-1.152, abs=1e-3)
-    assert spec.period_s == 0.2 and spec.preset == "fast"
+    assert spec.period_s == 0.2 and spec.preset == "fast" and spec.equalize is False  # exported before the key existed
     graph_input = model.graph.input[0].type.tensor_type
     assert graph_input.elem_type == onnx.TensorProto.UINT8 and graph_input.shape.dim[0].dim_param  # dynamic batch
     assert not any(node.metadata_props for node in model.graph.node)  # no exporter stack traces, no paths
