@@ -115,6 +115,7 @@ class Runtime:
         self.last_frame_at = -np.inf
         self.stopped_for_staleness = False
         self.scan: protocol.Scan | None = None
+        self._checks = {"camera": lambda frame: check_sensors(policy.spec, frame, None), "scan": lambda scan: check_sensors(policy.spec, None, scan)}
         self._window = _recent()  # latencies since the last status line (bounded: status lines may be off)
 
     # --- parts ----------------------------------------------------------------------------
@@ -138,20 +139,19 @@ class Runtime:
         self._window.append(latency_ms)
 
     def handle(self, item) -> None:
-        decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
+        # A sample the model cannot use is dropped like a malformed one; a robot that sends only such stops the runtime.
+        decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters, self._checks.get(item.topic))
         if decoded is None:
             if item.topic == "camera" and self.stats.decisions == 0 and self.counters.by_topic["camera"] >= 5:
                 raise ModelError(f"the robot's camera samples cannot be used ({self.counters.last_reject})")
             return
         message, meta = decoded
         if item.topic == "scan":
-            check_sensors(self.policy.spec, None, message)
             self.scan = message
         elif item.topic == "collision":
             if message.value:  # the episode ended: the next frame starts a new stack
                 self.policy.reset()
         elif self.camera_order.accept(meta):
-            check_sensors(self.policy.spec, message, None)
             self.last_frame_at = time.monotonic()
             if self.stopped_for_staleness:
                 print("dqnbot run: camera frames are back, driving again", file=self.out, flush=True)

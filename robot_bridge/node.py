@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 
 from robot_bridge import protocol
+from robot_bridge.errors import UserError
 from robot_bridge.protocol import Keys, Meta, ProtocolError
 
 
@@ -101,7 +102,12 @@ class Counters:
     stale: int = 0
     overflow: int = 0
     last_reject: str = ""
-    by_topic: dict = field(default_factory=dict)
+    by_topic: dict = field(default_factory=dict)  # rejected samples per topic
+    decoded: dict = field(default_factory=dict)  # well-formed samples per topic (the gate may still drop them)
+
+    def received(self, topic: str) -> int:
+        """Every sample of ``topic`` that reached the node's loop, well-formed or not."""
+        return self.by_topic.get(topic, 0) + self.decoded.get(topic, 0)
 
     def reject(self, topic: str, error: Exception) -> None:
         self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
@@ -148,14 +154,19 @@ class Publishers:
             publisher.undeclare()
 
 
-def decode_incoming(item: Incoming, topic_type: str, counters: Counters) -> tuple[object, Meta] | None:
-    """The message and its meta, or None (counted as a reject) if the sample is malformed."""
+def decode_incoming(item: Incoming, topic_type: str, counters: Counters, check=None) -> tuple[object, Meta] | None:
+    """The message and its meta, or None (counted as a reject) if the sample is malformed or
+    ``check(message)`` refuses it (raising a UserError: a camera of the wrong size)."""
     try:
         meta = protocol.unpack_meta(item.attachment)
-        return protocol.decode(item.payload, item.encoding, topic_type), meta
-    except ProtocolError as error:
+        message = protocol.decode(item.payload, item.encoding, topic_type)
+        if check is not None:
+            check(message)
+    except (ProtocolError, UserError) as error:
         counters.reject(item.topic, error)
         return None
+    counters.decoded[item.topic] = counters.decoded.get(item.topic, 0) + 1
+    return message, meta
 
 
 class StatusLine:
