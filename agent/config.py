@@ -151,8 +151,7 @@ def _robust() -> dict[str, Any]:
     """The fast preset in a randomised world (sim.randomization.ROBUST_RANGES, widening over the
     first 60,000 env steps), half of its episodes on a pool of random roads, paid more for
     progress so that rocking in place never pays as well as driving when the view is hard to
-    read, and each frame histogram-equalised so that exposure alone changes nothing the
-    network sees. Evaluations score the full ranges."""
+    read. Evaluations score the full ranges."""
     from robot_bridge.tomlconfig import merge
     from sim.randomization import ROBUST_RANGES
 
@@ -162,7 +161,6 @@ def _robust() -> dict[str, Any]:
             "preset": "robust",
             "total_steps": 400_000,
             "randomization_widen_steps": 60_000,
-            "observation": {"equalize": True},
             "sim": {"reward": {"progress_per_m": 200.0}, "randomization": ROBUST_RANGES, "track": {"random_fraction": 0.5}},
         },
     )
