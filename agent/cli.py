@@ -169,6 +169,16 @@ def _pose(text: str) -> tuple[float, float, float]:
     return x, y, heading
 
 
+def _distances(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected metres, or several separated by commas, got {text!r}") from None
+    if not values or any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"distances must be positive, got {text!r}")
+    return values
+
+
 def _board(text: str) -> tuple[int, int]:
     try:
         cols, rows = (int(v) for v in text.lower().split("x"))
@@ -483,14 +493,23 @@ def cmd_bridge(args: argparse.Namespace) -> None:
     from robot_bridge.tomlconfig import load_toml
 
     config = load_toml(RobotConfig, args.config) if args.config else RobotConfig()
+    if args.fake_hardware:
+        from robot_bridge.fake import open_fake_hardware
+
+        def hardware_factory(config):
+            return open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
+    elif args.camera_source or args.fake_range:
+        raise UserError("--camera-source and --fake-range go with --fake-hardware")
+    else:
+        hardware_factory = open_hardware
     if args.check:
-        if not check(config):
+        if not check(config, hardware_factory):
             raise UserError("hardware check failed")
         return
     options = SessionOptions.from_args(args)
     options.check_camera_images((config.camera.height, config.camera.width, 3))
     stop = _stop_on_signals()
-    hardware = open_hardware(config)
+    hardware = hardware_factory(config)
     try:
         with open_session(options) as session:
             bridge = Bridge(session, options.keys, config, hardware, status_every_s=args.status_every)
@@ -742,6 +761,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", metavar="robot.toml", help="pins, buses, geometry and limits (default: docs/hardware.md's wiring)")
     p.add_argument("--check", action="store_true", help="list the hardware found and a few live readings, then exit (motors stay still)")
+    p.add_argument("--fake-hardware", action="store_true", help="try it before you wire it: gpiozero's mock pins (with PWM) for the motors, "
+                   "a fake camera and range sensors; the status line shows the duty cycles the motors would get")
+    p.add_argument("--camera-source", metavar="VIDEO|FOLDER", help="with --fake-hardware: frames from a video file or a folder of images (default: a synthetic road)")
+    p.add_argument("--fake-range", type=_distances, metavar="M[,M...]", help="with --fake-hardware: what every range sensor reads, metres; a list is played one per period (default 0.3)")
     add_session_arguments(p)
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many periods")
     p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")

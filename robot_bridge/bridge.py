@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from robot_bridge import protocol
 from robot_bridge.config import RobotConfig
-from robot_bridge.drivers import Camera, DriveTrain, RangeArray
+from robot_bridge.drivers import Camera, DriveTrain, HardwareError, RangeArray
 from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
 from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys
@@ -43,18 +43,41 @@ class Hardware:
                     print(f"dqnbot bridge: closing {type(part).__name__}: {error}", file=sys.stderr)
 
 
+HINTS = {  # what to do about a failure whose exception says little, by the exception's type
+    "PinPWMUnsupported": "the pin factory must support PWM: on a Raspberry Pi, lgpio (sudo apt install python3-lgpio); "
+    "without a Pi, try 'dqnbot bridge --fake-hardware' (gpiozero's default mock pins have no PWM)",
+    "PinInvalidPin": "that GPIO does not exist on this board: check robot.toml's pins",
+    "GPIOPinInUse": "another process or device holds the pin",
+}
+
+
+def describe(part: str, error: BaseException) -> str:
+    """``part: message``, naming the exception's type where its message is empty, with a hint where one is known."""
+    kind = type(error).__name__
+    text = f"{part}: {error}" if str(error) else f"{part}: {kind}"
+    hint = HINTS.get(kind)
+    return f"{text} ({hint})" if hint else text
+
+
 def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None) -> Hardware:
     """The drivers ``robot.toml`` names; ``pin_factory`` and ``i2c_bus`` replace the real ones in tests."""
     from gpiozero.exc import BadPinFactory
 
-    from robot_bridge.drivers import GpioDriveTrain, HardwareError, HcSr04Array, NoRanges, Vl53l0xArray, open_camera
+    from robot_bridge.drivers import GpioDriveTrain, HcSr04Array, NoRanges, Vl53l0xArray, open_camera
 
     with warnings.catch_warnings(record=True) as probing:  # gpiozero warns once per pin factory it tries
         warnings.simplefilter("always")
         try:
             drive = GpioDriveTrain(config.motors, pin_factory)
         except BadPinFactory:  # none worked: one line instead of a warning per factory
-            raise HardwareError("no GPIO here: gpiozero found no pin factory (on a Raspberry Pi: sudo apt install python3-lgpio)") from None
+            raise HardwareError(
+                "no GPIO here: gpiozero found no pin factory (on a Raspberry Pi: sudo apt install python3-lgpio; "
+                "elsewhere: dqnbot bridge --fake-hardware)"
+            ) from None
+        except (HardwareError, ModuleNotFoundError):
+            raise
+        except Exception as error:  # gpiozero's own errors, some without a message
+            raise HardwareError(describe("motors", error)) from None
     for warning in probing:  # a factory was found after others failed: say which failed, as gpiozero would
         warnings.warn(warning.message, warning.category, stacklevel=2)
     try:
@@ -179,8 +202,11 @@ def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -
         hardware = hardware_factory(config)
     except ModuleNotFoundError:  # the pi extra is not installed: the command says which to install
         raise
-    except Exception as error:
+    except HardwareError as error:
         print(f"FAILED: {error}", file=out)
+        return False
+    except Exception as error:
+        print(f"FAILED: {describe('hardware', error)}", file=out)
         return False
     try:
         print(f"motors: {config.motors.driver} on GPIO {config.motors.left_pins} (left), {config.motors.right_pins} (right): found, stopped", file=out)
@@ -196,7 +222,7 @@ def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -
                     time.sleep(0.05)
             except Exception as error:
                 ok = False
-                print(f"{name}: FAILED ({error})", file=out)
+                print(f"FAILED: {describe(name, error)}", file=out)
         if hardware.bumper is not None:
             print(f"bumper: {'pressed' if hardware.bumper.is_pressed else 'released'}", file=out)
     finally:

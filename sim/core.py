@@ -9,16 +9,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from functools import lru_cache
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels, wheels_to_twist
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import RewardConfig, SimConfig, TrackConfig
-from sim.randomization import Conditions, ImageEffects, draw, exposed, moved_camera
 from sim.physics import PhysicsWorld, substeps_for
+from sim.randomization import Conditions, ImageEffects, draw, exposed, moved_camera
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from gpiozero.pins.mock import MockFactory, MockPWMPin, MockTriggerPin
 
-from conftest import dqnbot_process, wait_until
+from conftest import dqnbot_process, stop_process, wait_until
 from fakes import FakeSMBus, FakeVL53L0X
 from robot_bridge import protocol
 from robot_bridge.actions import MotionConfig
@@ -382,4 +382,62 @@ def test_only_the_runtimes_credentials_may_drive(endpoint, video, tmp_path):
         thread.join(10)
         node.close()
         session.close()
+        hardware.close()
+
+
+def test_the_runtime_drives_a_bridge_on_fake_hardware_and_the_motors_stop_when_it_dies(endpoint):
+    """dqnbot bridge --fake-hardware runs the whole robot side on gpiozero's mock pins; the duty
+    cycles on its status line are the commanded actions through the kinematics and the limits."""
+    import re
+
+    from test_runtime import MODEL
+
+    bridge = dqnbot_process("bridge", "--fake-hardware", "--listen", endpoint, "--status-every", "0.1")
+    lines: list[tuple[float, str]] = []
+    reader = threading.Thread(target=lambda: [lines.append((time.monotonic(), line)) for line in bridge.stdout], daemon=True)
+    reader.start()
+    runtime = dqnbot_process("run", "--model", str(MODEL), "--connect", endpoint, "--status-every", "0")
+    pattern = re.compile(r"duty L ([+-]\d\.\d\d) R ([+-]\d\.\d\d)")
+    drive = DriveConfig()
+    expected = {tuple(round(d, 2) for d in duties(*twist_to_wheels(v, w, drive), drive)) for v, w in ACTIONS}
+    try:
+        assert wait_until(lambda: sum(1 for _, line in lines if (m := pattern.search(line)) and m.groups() != ("+0.00", "+0.00")) >= 10, timeout=40)
+        seen = [tuple(float(g) for g in m.groups()) for _, line in lines if (m := pattern.search(line))]
+        assert all(abs(d) <= 1.0 for pair in seen for d in pair)
+        assert sum(pair in expected for pair in seen) >= 5  # settled on an action's duties, through twist_to_wheels and duties
+        runtime.kill()
+        killed = time.monotonic()
+        assert wait_until(lambda: any(t > killed and "STOPPED: no fresh command (watchdog)" in line and "duty L +0.00 R +0.00" in line for t, line in lines), timeout=5)
+        stopped = next(t for t, line in lines if t > killed and "STOPPED: no fresh command" in line)
+        assert stopped - killed <= 2.5 * 0.2 + 0.3  # the watchdog, plus a status period and scheduling
+    finally:
+        runtime.kill()
+        stop_process(bridge)
+
+
+def test_a_failure_names_its_part_and_the_exception_with_a_hint():
+    import io
+
+    from gpiozero.pins.mock import MockFactory as DefaultMock
+
+    from robot_bridge.bridge import check, describe
+
+    out = io.StringIO()
+    assert check(RobotConfig(), lambda config: open_hardware(config, pin_factory=DefaultMock()), out=out) is False  # no PWM on its pins
+    printed = out.getvalue()
+    assert "FAILED: motors: PinPWMUnsupported" in printed and "--fake-hardware" in printed and "lgpio" in printed
+    assert describe("camera", OSError("unplugged")) == "camera: unplugged"
+
+
+def test_fake_hardware_reads_a_folder_of_images_and_scripted_ranges(tmp_path):
+    from robot_bridge.fake import open_fake_hardware
+
+    for k, value in enumerate((40, 200)):
+        cv2.imwrite(str(tmp_path / f"{k}.png"), np.full((240, 320, 3), value, np.uint8))
+    hardware = open_fake_hardware(RobotConfig(), str(tmp_path), (0.3, 0.1, 0.9))
+    try:
+        assert [int(hardware.camera.read().mean()) for _ in range(3)] == [40, 200, 40]
+        assert [float(hardware.ranges.read()[0]) for _ in range(4)] == pytest.approx([0.3, 0.1, math.inf, 0.3])
+        hardware.drive.set(0.5, -0.25)
+    finally:
         hardware.close()
