@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench pi-check clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ bench: $(STAMP)
 	$(BIN)/python bench/learning_curve.py
 	$(BIN)/python bench/cpu_wakeup.py
 	$(BIN)/python bench/inbox_handover.py
+
+# The robot's install on arm64 Debian bookworm under qemu (root; builds its root once, then reuses it).
+pi-check: $(STAMP)
+	bash scripts/pi-check.sh
 
 clean:
 	rm -rf $(VENV) runs/demo
