@@ -21,8 +21,6 @@ import numpy as np
 from sim.config import CAMERA_KEYS, CameraConfig, RandomizationConfig
 
 
-
-
 @dataclass
 class Conditions:
     """One robot's draw for one episode."""
@@ -154,7 +152,6 @@ class ImageEffects:
         np.clip(out, 0.0, 255.0, out=out)
         out += 0.5  # rounds to the nearest level as it is cast
         images[which] = out.astype(np.uint8)
-
 
 
 # The robust preset's ranges: at least as wide as gym-duckietown's, donkeycar's and Tobin et

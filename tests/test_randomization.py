@@ -10,7 +10,6 @@ from sim import RoadEnv, SimConfig, VectorRoadEnv
 from sim.camera import PALETTE
 from sim.config import AppearanceConfig, CameraConfig, RandomizationConfig
 from sim.randomization import ROBUST_RANGES, Conditions
-from sim.track import LINE
 
 WIDE = from_dict(SimConfig, {"randomization": ROBUST_RANGES})
 

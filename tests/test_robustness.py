@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pytest
 
 from agent import robustness
 from agent.evaluation import EvalMetrics
