@@ -718,10 +718,10 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="drive a robot (simulated or real) with an exported model; no torch needed",
         description="Subscribes camera and scan, decides with onnxruntime on every new frame, publishes cmd_vel. "
-        "Stops the robot when frames stop, and on Ctrl-C or SIGTERM. On a real robot, start from models/robust.onnx "
-        "(trained in a randomised world; docs/sim-to-real.md): models/fast.onnx drives only the simulator's clean world.",
+        "Stops the robot when frames stop, and on Ctrl-C or SIGTERM. Before a real robot, check the model with "
+        "'dqnbot robustness' (docs/sim-to-real.md): models/fast.onnx was trained in the simulator's one clean world.",
     )
-    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export' (a real robot: models/robust.onnx)")
+    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export', e.g. models/fast.onnx")
     add_session_arguments(p)
     p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1; 2 decides about 0.1 ms sooner where a core is free)")
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many decisions")

@@ -63,10 +63,11 @@ class SlewLimiter:
     def ramp(self, left, right, dt: float, steps: int):
         """The wheel speeds over ``steps`` updates ``dt`` apart towards ``left`` and ``right``:
         two (steps, *shape) arrays; the limiter ends at the last."""
-        out = np.empty((2, steps, *np.shape(self.left)))
-        for k in range(steps):
-            out[0, k], out[1, k] = self(left, right, dt)
-        return out[0], out[1]
+        reach = self.drive.max_acceleration_m_s2 * dt * np.arange(1, steps + 1).reshape(-1, *([1] * np.ndim(self.left)))
+        lefts = self.left + np.clip(left - self.left, -reach, reach)  # k + 1 updates' worth of change by update k
+        rights = self.right + np.clip(right - self.right, -reach, reach)
+        self.left, self.right = lefts[-1].copy(), rights[-1].copy()
+        return lefts, rights
 
     def settled(self, left, right) -> bool:
         """Whether the wheels already roll at ``left`` and ``right``."""

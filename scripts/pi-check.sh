@@ -31,6 +31,11 @@ if [ ! -e "$root/.dqnbot-root-ready" ]; then
 fi
 
 cp /etc/resolv.conf "$root/etc/resolv.conf"
+# The host's own trusted certificates (a proxy's CA, where this machine has one) are trusted there too.
+if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
+  cp /usr/local/share/ca-certificates/*.crt "$root/usr/local/share/ca-certificates/"
+  chroot "$root" update-ca-certificates >/dev/null 2>&1 || true
+fi
 mountpoint -q "$root/proc" || mount -t proc proc "$root/proc"
 mountpoint -q "$root/dev" || mount --bind /dev "$root/dev"
 sim_pid=
@@ -39,7 +44,7 @@ cleanup() {
   umount "$root/dev" "$root/proc" 2>/dev/null || true
 }
 trap cleanup EXIT
-in_pi() { chroot "$root" /usr/bin/env -i HOME=/root PATH=/usr/local/bin:/usr/bin:/bin "$@"; }
+in_pi() { chroot "$root" /usr/bin/env -i HOME=/root PATH=/usr/local/bin:/usr/bin:/bin PIP_CERT=/etc/ssl/certs/ca-certificates.crt "$@"; }
 
 say "$(in_pi uname -m), $(in_pi python3 --version)"
 rm -rf "$root/opt/dqnbot" "$root/opt/venv" && mkdir -p "$root/opt/dqnbot"

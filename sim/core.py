@@ -92,6 +92,8 @@ class Simulation:
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
         self._last_images = np.zeros((num_robots, *config.image_shape), np.uint8)
         self._has_last_image = np.zeros(num_robots, bool)
+        noise = config.noise
+        self._uses = {"wheels": False, "frames": noise.pixel_std > 0, "repeats": False, "ranges": noise.range_std_m > 0}
         self.range_angles = self.range_sensors.angles
         self.track_index = np.zeros(num_robots, np.intp)
         self.progress = np.zeros(num_robots)  # metres along the road since the episode began
@@ -170,6 +172,14 @@ class Simulation:
         """Robot ``i`` drives in ``conditions`` from now on (a robustness test sets them itself)."""
         self.conditions[i] = conditions
         self._wheel_gain[i], self._wheel_bias[i] = conditions.wheel_gain, conditions.wheel_bias_m_s
+        # what any robot's conditions ask of each step, so that the clean world pays nothing for them
+        every = self.conditions
+        self._uses = {
+            "wheels": bool((self._wheel_gain != 1).any() or (self._wheel_bias != 0).any()),
+            "frames": any(c.noise_std > 0 or c.vignette > 0 or c.blur_px > 0.05 for c in every) or self.config.noise.pixel_std > 0,
+            "repeats": any(c.frame_repeat > 0 for c in every),
+            "ranges": any(c.range_noise_m > 0 or c.range_dropout > 0 for c in every) or self.config.noise.range_std_m > 0,
+        }
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
         if conditions.colour_shift.size or conditions.texture or conditions.exposure or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
@@ -184,6 +194,8 @@ class Simulation:
         """(len(robots), count) metres from the body's edge to the nearest wall along each sensor."""
         ranges = self.range_sensors.read(self.poses()[robots])
         cfg = self.config.ranges
+        if not self._uses["ranges"]:
+            return ranges
         for k, i in enumerate(robots):
             c = self.conditions[i]
             std = self.config.noise.range_std_m + c.range_noise_m
@@ -221,9 +233,10 @@ class Simulation:
                 scale = 1 + rngs[i].normal(0.0, cfg.noise.wheel_speed_std, 2)
                 left[i] *= scale[0]
                 right[i] *= scale[1]
-        gain, bias = self._wheel_gain, self._wheel_bias
-        left = np.where(left != 0, left * gain[:, 0] + bias[:, 0], 0.0)
-        right = np.where(right != 0, right * gain[:, 1] + bias[:, 1], 0.0)
+        if self._uses["wheels"]:
+            gain, bias = self._wheel_gain, self._wheel_bias
+            left = np.where(left != 0, left * gain[:, 0] + bias[:, 0], 0.0)
+            right = np.where(right != 0, right * gain[:, 1] + bias[:, 1], 0.0)
         substeps = self.physics.substeps
         left, right = self.wheels.ramp(left, right, cfg.motion.period_s / substeps, substeps)
         collided = self.physics.drive(*wheels_to_twist(left, right, cfg.drive), cfg.motion.period_s)
@@ -297,11 +310,13 @@ class Simulation:
         robots = np.arange(self.num_robots) if robots is None else robots
         poses = self.poses()[robots]
         images = self.cameras.render(poses, robots)
-        conditions = [self.conditions[i] for i in robots.tolist()]
-        self._effects(images, conditions, [rngs[i] for i in robots.tolist()], self.config.noise.pixel_std)
-        for k, (i, c) in enumerate(zip(robots.tolist(), conditions)):
-            if c.frame_repeat > 0 and self._has_last_image[i] and rngs[i].random() < c.frame_repeat:
-                images[k] = self._last_images[i]  # a dropped frame: the robot gets the previous one again
+        if self._uses["frames"]:
+            self._effects(images, [self.conditions[i] for i in robots.tolist()], [rngs[i] for i in robots.tolist()], self.config.noise.pixel_std)
+        if self._uses["repeats"]:
+            for k, i in enumerate(robots.tolist()):
+                c = self.conditions[i]
+                if c.frame_repeat > 0 and self._has_last_image[i] and rngs[i].random() < c.frame_repeat:
+                    images[k] = self._last_images[i]  # a dropped frame: the robot gets the previous one again
         self._last_images[robots] = images
         self._has_last_image[robots] = True
         return images
