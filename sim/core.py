@@ -161,7 +161,6 @@ class Simulation:
         track, episode = self.config.track, self._episode_rng(0, rng, seed)
         pooled = track.name == RANDOM or episode.random() < track.random_fraction
         self._use_track(build_track(pooled_road(track, int(episode.integers(track.random_roads))) if pooled else track))
-        self.set_conditions(0, self.conditions[0])  # the new road's camera and palette, until new ones are drawn
 
     def _draw_conditions(self, i: int, rng: np.random.Generator, seed: int | None) -> None:
         randomization = self.config.randomization.narrowed(self.randomization_scale)
