@@ -247,7 +247,9 @@ def build_track(config: TrackConfig) -> Track:
     """Geometry (shapely) and raster maps (OpenCV) for ``config``; cached, tracks are immutable."""
     if config.name == RANDOM:
         if config.seed < 0:
-            raise ValueError("a random track is built for one seed: the simulation draws one per episode")
+            from robot_bridge.tomlconfig import ConfigError
+
+            raise ConfigError("track: a random road is one seed's (random:SEED); 'random' alone is a new road every episode, for an env")
         shape = random_road(config.seed, config.arena_m, config.road_width_m)
     else:
         shape = TRACKS[config.name]()
