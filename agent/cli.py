@@ -89,7 +89,7 @@ def _sim_config(args: argparse.Namespace):
 
     config = load_toml(SimConfig, args.config, "sim") if getattr(args, "config", None) else SimConfig()
     if getattr(args, "track", None):
-        from sim.env import track_overrides
+        from sim.track import track_overrides
 
         config = replace(config, {"track": track_overrides(args.track)}, "sim")
     if getattr(args, "robot", None):
@@ -257,7 +257,7 @@ def _train_config(args: argparse.Namespace):
             raise UserError("--env zenoh drives one robot: drop --envs")
         overrides["num_envs"] = 1
     if args.track:
-        from sim.env import track_overrides
+        from sim.track import track_overrides
 
         overrides.setdefault("sim", {}).setdefault("track", {}).update(track_overrides(args.track))
     return preset(args.preset or "paper", overrides)
@@ -405,38 +405,37 @@ def cmd_run(args: argparse.Namespace) -> None:
     print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}{over}, robot stopped")
 
 
+def cmd_view(args: argparse.Namespace) -> None:
+    from agent.view import LiveView
+    from robot_bridge.session import SessionOptions, open_session
+
+    options = SessionOptions.from_args(args)
+    stop = _stop_on_signals()
+    with open_session(options) as session:
+        track = None
+        if args.track or args.config or any(reply.ok is not None for reply in session.liveliness().get(options.keys.alive("sim"), timeout=1.0)):
+            from sim.track import build_track
+
+            track = build_track(_sim_config(args).track)  # a simulator's road (or the one named) is drawn in the 3D panel
+        view = LiveView(session, options.keys, host=args.host, port=args.port, track=track)
+        drawn = f", {track.config.name} track drawn" if track is not None else ""
+        print(f"dqnbot view: {options.namespace} on ws://{args.host}:{view.port}{drawn}; in Foxglove: Open connection, "
+              f"Foxglove WebSocket, that address; layout: docs/foxglove-layout.json", file=sys.stderr, flush=True)  # fmt: skip
+        try:
+            while not stop.is_set():
+                view.step(0.05)
+        finally:
+            view.close()
+    print(f"dqnbot view: forwarded {view.forwarded} messages")
+
+
 def cmd_bench_runtime(args: argparse.Namespace) -> None:
     import json
-    import time
 
-    import numpy as np
+    from agent.runtime import OnnxPolicy, decision_latency
 
-    from agent.runtime import OnnxPolicy
-
-    policy = OnnxPolicy(args.model, threads=args.threads)
-    rng = np.random.default_rng(0)
-    images = rng.integers(0, 256, (64, *policy.spec.image_shape), dtype=np.uint8)
-    for image in images[:10]:
-        policy({"camera": image})
-
-    def decisions_ms(count: int, idle_s: float) -> np.ndarray:
-        times = np.empty(count)
-        for i in range(count):
-            time.sleep(idle_s)
-            start = time.perf_counter()
-            policy({"camera": images[i % len(images)]})
-            times[i] = time.perf_counter() - start
-        return 1000 * times
-
-    back_to_back = decisions_ms(args.repeats, 0.0)
-    # On a robot a decision follows an idle period T, with cold caches: measure that as well.
-    period_s = policy.spec.period_s
-    at_period = decisions_ms(max(10, min(args.repeats, int(5.0 / period_s))), period_s)
-    print(json.dumps({
-        "bench": "runtime_decision", "model": str(args.model), "threads": args.threads, "repeats": args.repeats,
-        "decision_ms_p50": round(float(np.percentile(back_to_back, 50)), 4), "decision_ms_p99": round(float(np.percentile(back_to_back, 99)), 4),
-        "period_s": period_s, "decision_after_idle_period_ms_p50": round(float(np.percentile(at_period, 50)), 4),
-    }))  # fmt: skip
+    print(json.dumps({"bench": "runtime_decision", "model": str(args.model), "threads": args.threads, "repeats": args.repeats,
+                      **decision_latency(OnnxPolicy(args.model, threads=args.threads), args.repeats)}))  # fmt: skip
 
 
 def cmd_robustness(args: argparse.Namespace) -> None:
@@ -468,12 +467,12 @@ def cmd_score(args: argparse.Namespace) -> None:
 
     from agent.wire_score import WireScorer
     from robot_bridge.session import SessionOptions, open_session
-    from sim.track import build_track
+    from sim.track import track_length
 
     config = _sim_config(args)
     options = SessionOptions.from_args(args)
     with open_session(options) as session:
-        scorer = WireScorer(session, options.keys, config.reward, build_track(config.track).length)
+        scorer = WireScorer(session, options.keys, config.reward, track_length(config.track))
         try:
             result = scorer.run(args.steps, timeout_s=args.timeout)
         finally:
@@ -481,6 +480,7 @@ def cmd_score(args: argparse.Namespace) -> None:
     if args.path_png:
         from agent.plots import draw_path
         from sim.render import base_map, save_png
+        from sim.track import build_track
 
         save_png(args.path_png, draw_path(base_map(build_track(config.track)), build_track(config.track), result.path))
     print(json.dumps(result.metrics.as_dict()) if args.json else f"over the wire: {result.metrics.summary()}")
@@ -526,7 +526,8 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     from agent.reproduce import reproduce
 
     stop = _stop_on_signals()
-    runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet, should_stop=stop.is_set)
+    runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet, should_stop=stop.is_set,
+                     preset_name=args.preset, methods=tuple(args.methods))  # fmt: skip
     if stop.is_set():
         print("dqnbot reproduce: stopped; each run saved a checkpoint: the same command resumes them", file=sys.stderr)
         return
@@ -538,35 +539,41 @@ def cmd_plot(args: argparse.Namespace) -> None:
 
     from agent import plots
 
+    if not 0 < args.ratio < 1:
+        raise UserError(f"--ratio must be between 0 and 1, got {args.ratio}")
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.trajectory:
         from agent.checkpoint import load_policy
 
+        from agent.evaluation import evaluate
+
         policy, env, label, run_seed = load_policy(args.runs, epsilon=0.0)
-        observation, _ = env.reset(seed=run_seed if args.seed is None else args.seed)
-        policy.reset()
-        path = [env.sim.poses()[0].copy()]
-        score = 0.0
-        for _ in range(args.steps):
-            observation, _, terminated, truncated, info = env.step(policy(observation))
-            score += info["paper_reward"]
-            path.append(env.sim.poses()[0].copy())
-            if terminated or truncated:
-                observation, _ = env.reset()
-                policy.reset()
-                path.append(env.sim.poses()[0].copy())
-        plots.plot_trajectory(env.sim.track, np.array(path), out, f"{args.steps} steps, paper score {score:.0f}")
-        print(f"{label}: {args.steps} steps, paper score {score:.0f}")
+        path = []
+        metrics = evaluate(env, policy, args.steps, seed=run_seed if args.seed is None else args.seed, on_step=lambda info: path.append(info["pose"]))
+        plots.plot_trajectory(env.sim.track, np.array(path), out, f"{args.steps} steps, paper score {metrics.paper_score:.0f}")
+        print(f"{label}: {args.steps} steps, paper score {metrics.paper_score:.0f}")
     else:
         runs = plots.load_runs(args.runs)
         if not runs:
             raise UserError(f"{args.runs}: no run folders with evaluations (evals.csv) under it")
-        plots.plot_scores(runs, out, max_score=args.max_score)
-        for row in plots.summary(runs, args.max_score):
+        plots.plot_scores(runs, out, max_score=args.max_score, metric=args.metric)
+        table = plots.summary(runs, args.max_score, metric=args.metric, ratio=args.ratio)
+        for row in table:
             print(f"{row['method']}: {row['seeds']} seeds, {row['evaluations']} evaluations | final {row['final']:.0f} | best {row['best']:.0f} | "
                   f"last 5 {row['last5']:.0f} | collapses {row['collapses']} | first at 90 % of max: {row['first_90']} | "
-                  f"last 5: {row['last5_progress_m']:.1f} m along the road, {100 * row['last5_backward']:.0f} % backward")  # fmt: skip
+                  f"first at the bar: {row['first_at_bar']} | along the road: final {row['final_progress_m']:.1f} m, best {row['best_progress_m']:.1f} m, "
+                  f"last 5 {row['last5_progress_m']:.1f} m, {100 * row['last5_backward']:.0f} % backward")  # fmt: skip
+        paired = [plots.paired_difference(runs, method, "original", args.metric, args.ratio) for method in sorted(runs) if method != "original" and "original" in runs]
+        for pair in paired:
+            progress, falls = pair["last5_progress_m"], pair["collapses"]
+            print(f"{pair['method']} - original, {len(pair['seeds'])} paired seeds: last-5 metres {progress['mean']:+.1f} "
+                  f"(95 % interval {progress['ci95'][0]:+.1f} to {progress['ci95'][1]:+.1f}); collapses {falls['mean']:+.2f} per run "
+                  f"({falls['ci95'][0]:+.2f} to {falls['ci95'][1]:+.2f})")  # fmt: skip
+        if args.json:
+            import json
+
+            Path(args.json).write_text(json.dumps({"metric": args.metric, "ratio": args.ratio, "methods": table, "paired": paired}, indent=1))
     print(f"wrote {out}")
 
 
@@ -651,8 +658,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_session_arguments(p)
     p.set_defaults(func=cmd_train)
 
-    p = command("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset, in parallel")
-    p.add_argument("--budget", choices=("smoke", "short", "full"), default="short", help="full: the paper's length (about 13 h on 2 cores); short: 60,000 steps a run (about 75 min on 2 cores); smoke: seconds")
+    from agent.reproduce import DEFAULT_METHODS, METHODS
+
+    p = command("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset (or another), in parallel")
+    p.add_argument("--budget", choices=("smoke", "short", "medium", "full"), default="short",
+                   help="full: the paper's length (about 13 h on 2 cores); short: 60,000 steps a run (about 75 min on 2 cores, paper preset); "
+                   "medium: 100,000 steps a run; smoke: seconds")  # fmt: skip
+    p.add_argument("--preset", choices=("paper", "fast", "robust"), default="paper", help="the learner compared (default paper)")
+    p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(DEFAULT_METHODS), metavar="METHOD",
+                   help="original, best-target (the paper's rule, on the score), best-target-progress (the rule on metres along the road); "
+                   "default: original best-target")  # fmt: skip
     p.add_argument("--jobs", type=at_least(1), default=2, help="runs at a time (default 2)")
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda or cuda:N, for every run (default cpu)")
@@ -666,6 +681,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=at_least(1), default=5000, help="--trajectory: steps to drive (default 5000)")
     p.add_argument("--seed", type=at_least(0), default=None, help="--trajectory: evaluation seed (default: the run's own)")
     p.add_argument("--max-score", type=positive, default=50000.0, help="the best possible paper score of one evaluation (default 10 x 5000)")
+    p.add_argument("--metric", choices=("paper_score", "score", "progress_m"), default="paper_score",
+                   help="what the figure shows and collapses are counted by: the paper's score (default), the score as trained, or metres along the road")
+    p.add_argument("--ratio", type=positive, default=0.3, help="a collapse is an evaluation below this share of the running best (default 0.3, the paper's)")
+    p.add_argument("--json", metavar="FILE.json", help="also write the table and the paired comparisons with original")
     p.set_defaults(func=cmd_plot)
 
     p = command(
@@ -719,14 +738,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="drive a robot (simulated or real) with an exported model; no torch needed",
         description="Subscribes camera and scan, decides with onnxruntime on every new frame, publishes cmd_vel. "
         "Stops the robot when frames stop, and on Ctrl-C or SIGTERM. Before a real robot, check the model with "
-        "'dqnbot robustness' (docs/sim-to-real.md): models/fast.onnx was trained in the simulator's one clean world.",
+        "'dqnbot robustness' (docs/sim-to-real.md): models/robust.onnx was trained in a randomised world, models/fast.onnx "
+        "in the simulator's one clean world.",
     )
-    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export', e.g. models/fast.onnx")
+    p.add_argument("--model", required=True, metavar="FILE.onnx", help="a model written by 'dqnbot export', e.g. models/robust.onnx")
     add_session_arguments(p)
     p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1; 2 decides about 0.1 ms sooner where a core is free)")
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many decisions")
     p.add_argument("--status-every", type=non_negative, default=1.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_run)
+
+    p = command(
+        "view",
+        help="watch a robot live in Foxglove: camera, scan, path, commands and the policy's Q-values",
+        description="Listens to a robot's namespace (the simulator's or a real robot's, or 'dqnbot replay' of a recording) and "
+        "serves it over Foxglove's WebSocket protocol: the camera and what the policy sees, the range scan, the path from "
+        "odometry in a 3D scene (with the track when the source is the simulator), the commanded twist, and each decision's "
+        "Q-values, action and latency. Open docs/foxglove-layout.json in Foxglove for panels ready to go.",
+    )
+    add_session_arguments(p)
+    p.add_argument("--host", default="127.0.0.1", help="address the WebSocket server binds (default 127.0.0.1; 0.0.0.0 for other machines)")
+    p.add_argument("--port", type=at_least(0), default=8765, help="WebSocket port (default 8765, Foxglove's; 0: any free port)")
+    p.add_argument("--config", metavar="FILE.toml", help="the simulator's [sim] table, for the track to draw")
+    p.add_argument("--track", help="the track to draw: figure8, oval or random:SEED (default: the simulator's figure8, when a simulator is alive)")
+    p.set_defaults(func=cmd_view)
 
     p = command(
         "score",
@@ -794,7 +829,7 @@ def build_parser() -> argparse.ArgumentParser:
 # Which extra of pyproject.toml brings each optional import, for a message instead of a traceback.
 EXTRA_OF_MODULE = {
     "torch": "train", "onnx": "train", "onnxscript": "train", "tensorboard": "train", "matplotlib": "train",
-    "gymnasium": "sim", "pymunk": "sim", "shapely": "sim", "gpiozero": "pi", "smbus2": "pi",
+    "gymnasium": "sim", "pymunk": "sim", "shapely": "sim", "gpiozero": "pi", "smbus2": "pi", "foxglove": "view",
 }  # fmt: skip
 
 

@@ -1,4 +1,4 @@
-"""The learner's configuration and its two presets: ``paper`` and ``fast``."""
+"""The learner's configuration and its presets: ``paper``, ``fast`` and ``robust``."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from agent.preprocess import ObservationConfig
-from robot_bridge.tomlconfig import check, check_positive, from_dict, to_dict
+from robot_bridge.tomlconfig import check, check_positive, from_dict
 from sim.config import SimConfig
 
 
@@ -37,14 +37,17 @@ class ExplorationConfig:
 class BestTargetConfig:
     """The paper's modification: restore the best target network when an evaluation collapses.
 
-    ``best-fraction``: an evaluation collapses when its score is below the best so far minus
+    ``best-fraction``: an evaluation collapses when its ``metric`` is below the best so far minus
     ``(1 - ratio) * |best|``, i.e. below ``ratio * best`` for a positive best. ``previous-fraction``
-    compares with the previous evaluation instead of the best.
+    compares with the previous evaluation instead of the best. ``metric`` is the evaluation's
+    score as trained (the paper's choice), its paper score (no progress payment) or its metres
+    along the road (``progress_m``); the best network kept, and best.pt, are the best by it.
     """
 
     rule: Literal["best-fraction", "previous-fraction"] = "best-fraction"
     ratio: float = 0.3
     restore_online: bool = False
+    metric: Literal["score", "paper_score", "progress_m"] = "score"
 
     def validate(self, path: str) -> None:
         check(0.0 < self.ratio < 1.0, f"{path}.ratio", f"must be in (0, 1), got {self.ratio}")
@@ -54,6 +57,7 @@ class BestTargetConfig:
 class DQNConfig:
     method: Literal["original", "best-target"] = "best-target"
     gamma: float = 0.99
+    n_step: int = 1  # rewards summed over this many steps before bootstrapping (1: the paper's one-step target)
     batch_size: int = 32
     buffer_size: int = 100_000
     learning_starts: int = 10_000  # env steps of collection before the first update
@@ -67,11 +71,14 @@ class DQNConfig:
     optimizer: Literal["adam", "rmsprop", "sgd"] = "adam"
     learning_rate: float = 2.5e-4
     max_grad_norm: float = 10.0  # 0 turns clipping off
+    augment_shift_px: int = 0  # each sampled stack shifted by up to this many pixels each way (DrQ); 0: off
     best_target: BestTargetConfig = field(default_factory=BestTargetConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
 
     def validate(self, path: str) -> None:
         check(0.0 <= self.gamma <= 1.0, f"{path}.gamma", f"must be in [0, 1], got {self.gamma}")
+        check(1 <= self.n_step <= 10, f"{path}.n_step", f"must be in [1, 10], got {self.n_step}")
+        check(0 <= self.augment_shift_px <= 8, f"{path}.augment_shift_px", f"must be in [0, 8], got {self.augment_shift_px}")
         check(self.batch_size >= 1, f"{path}.batch_size", f"must be at least 1, got {self.batch_size}")
         check(self.buffer_size >= 100, f"{path}.buffer_size", f"must be at least 100, got {self.buffer_size}")
         check(self.learning_starts >= self.batch_size, f"{path}.learning_starts", "must be at least the batch size")
@@ -89,18 +96,23 @@ class DQNConfig:
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """The paper's test run: every ``interval`` learning updates, ``steps`` steps on its own env."""
+    """The paper's test run: every ``interval`` learning updates, ``steps`` steps on its own env.
+
+    ``episode_steps`` cuts its episodes shorter than the simulator's ``max_episode_steps`` (0:
+    as long), so that one run meets more starts and, in a randomised world, more conditions."""
 
     interval: int = 5000
     steps: int = 5000
     epsilon: float = 0.0
     seed: int = 12345
+    episode_steps: int = 0
 
     def validate(self, path: str) -> None:
         check(self.interval >= 1, f"{path}.interval", f"must be at least 1, got {self.interval}")
         check(self.steps >= 1, f"{path}.steps", f"must be at least 1, got {self.steps}")
         check(0.0 <= self.epsilon <= 1.0, f"{path}.epsilon", f"must be in [0, 1], got {self.epsilon}")
         check(self.seed >= 0, f"{path}.seed", f"must be zero or positive, got {self.seed}")
+        check(self.episode_steps >= 0, f"{path}.episode_steps", f"must be zero or positive, got {self.episode_steps}")
 
 
 @dataclass(frozen=True)
@@ -151,7 +163,13 @@ def _robust() -> dict[str, Any]:
     """The fast preset in a randomised world (sim.randomization.ROBUST_RANGES, widening over the
     first 60,000 env steps), half of its episodes on a pool of random roads, paid more for
     progress so that rocking in place never pays as well as driving when the view is hard to
-    read. Evaluations score the full ranges."""
+    read. Episodes of at most 500 steps, so that a run meets four times as many draws of the
+    conditions; every sampled stack shifted by up to 2 pixels (DrQ), so that the network does not
+    hang on where exactly the road lies in the image, which the camera's mount moves;
+    three-step returns, which carry the cost of a drift towards a wall back to the steering that
+    began it. Evaluations score the full ranges in ten 500-step episodes, ten draws of the
+    conditions; one below 0.6 of the best (a robot rocking in place keeps about half of a
+    driving one's score) restores the best target network."""
     from robot_bridge.tomlconfig import merge
     from sim.randomization import ROBUST_RANGES
 
@@ -161,7 +179,14 @@ def _robust() -> dict[str, Any]:
             "preset": "robust",
             "total_steps": 400_000,
             "randomization_widen_steps": 60_000,
-            "sim": {"reward": {"progress_per_m": 200.0}, "randomization": ROBUST_RANGES, "track": {"random_fraction": 0.5}},
+            "sim": {
+                "max_episode_steps": 500,
+                "reward": {"progress_per_m": 200.0},
+                "randomization": ROBUST_RANGES,
+                "track": {"random_fraction": 0.5},
+            },
+            "dqn": {"n_step": 3, "augment_shift_px": 2, "best_target": {"ratio": 0.6}},
+            "evaluation": {"episode_steps": 500},
         },
     )
 
@@ -176,7 +201,3 @@ def preset(name: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
     if name not in PRESETS:
         raise ConfigError(f"preset: unknown preset {name!r} (known: {', '.join(PRESETS)})")
     return from_dict(TrainConfig, merge(PRESETS[name], overrides or {}))
-
-
-def config_dict(config: TrainConfig) -> dict[str, Any]:
-    return to_dict(config)

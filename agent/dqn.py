@@ -18,17 +18,32 @@ from agent.best_target import BestTargetRule, Decision
 from agent.config import DQNConfig
 from agent.network import QNetwork
 from agent.replay import Batch
+from robot_bridge.actions import ACTION_NAMES
 from robot_bridge.errors import UserError
 
 
-def td_targets(rewards, terminals, next_q_target, gamma: float, next_q_online=None):
-    """y = r for terminal transitions, else r + gamma * Q_target(s', a*) with a* = argmax of
-    Q_target (DQN) or of Q_online (Double DQN, when ``next_q_online`` is given)."""
+def td_targets(rewards, terminals, next_q_target, gamma: float, next_q_online=None, steps=None):
+    """y = r for terminal transitions, else r + gamma^steps * Q_target(s', a*) with a* = argmax of
+    Q_target (DQN) or of Q_online (Double DQN, when ``next_q_online`` is given); ``steps`` (1 when
+    None) counts the env steps from s to s' of an n-step return."""
     if next_q_online is None:
         best_next = next_q_target.max(dim=1).values
     else:
         best_next = next_q_target.gather(1, next_q_online.argmax(dim=1, keepdim=True)).squeeze(1)
-    return rewards + gamma * (1.0 - terminals) * best_next
+    discount = gamma if steps is None else gamma**steps
+    return rewards + discount * (1.0 - terminals) * best_next
+
+
+def random_shift(frames: torch.Tensor, pad: int) -> torch.Tensor:
+    """Each stack of the batch moved by up to ``pad`` pixels up, down, left or right, its edge
+    rows and columns repeated (DrQ's augmentation; the torch generator draws the moves)."""
+    n, _, h, w = frames.shape
+    dy = torch.randint(-pad, pad + 1, (n, 1), device=frames.device)
+    dx = torch.randint(-pad, pad + 1, (n, 1), device=frames.device)
+    rows = (torch.arange(h, device=frames.device) + dy).clamp_(0, h - 1)
+    cols = (torch.arange(w, device=frames.device) + dx).clamp_(0, w - 1)
+    batch = torch.arange(n, device=frames.device)[:, None, None]
+    return frames.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -111,10 +126,12 @@ class DQN:
         """Epsilon-greedy actions for a batch of stacked frames, in one forward pass."""
         greedy = self.q_values(frames).argmax(dim=1).cpu().numpy()
         explore = rng.random(len(frames)) < epsilon
-        return np.where(explore, rng.integers(0, 4, len(frames)), greedy)
+        return np.where(explore, rng.integers(0, len(ACTION_NAMES), len(frames)), greedy)
 
     def loss(self, batch: Batch) -> torch.Tensor:
         obs, next_obs = self._tensor(batch.observations), self._tensor(batch.next_observations)
+        if self.config.augment_shift_px:
+            obs, next_obs = random_shift(obs, self.config.augment_shift_px), random_shift(next_obs, self.config.augment_shift_px)
         actions = torch.from_numpy(batch.actions).to(self.device).unsqueeze(1)
         rewards = torch.from_numpy(batch.rewards).to(self.device) * self.config.reward_scale
         terminals = torch.from_numpy(batch.terminals).to(self.device)
@@ -126,7 +143,8 @@ class DQN:
                 # ``obs``, the backward pass would run over both halves, doubling its cost.
                 next_online = self.online(next_obs) if self.config.double_dqn else None
         q = q.gather(1, actions).squeeze(1)
-        y = td_targets(rewards, terminals, next_target, self.config.gamma, next_online)
+        steps = None if batch.steps is None else torch.from_numpy(batch.steps).to(self.device)
+        y = td_targets(rewards, terminals, next_target, self.config.gamma, next_online, steps)
         if self.config.loss == "huber":
             return F.smooth_l1_loss(q, y)
         return F.mse_loss(q, y)
@@ -149,7 +167,8 @@ class DQN:
         self.target.load_state_dict(self.online.state_dict())
 
     def after_evaluation(self, score: float) -> Decision:
-        """Apply the best-target rule (``best-target`` method only) to an evaluation's score."""
+        """Apply the best-target rule (``best-target`` method only) to an evaluation's score (its
+        watched metric)."""
         decision = self.rule.decide(score)
         if decision == "new-best":
             self.best_state = {k: v.detach().clone() for k, v in self.online.state_dict().items()}

@@ -6,11 +6,27 @@ loop scores a torch network, an ONNX model or a scripted controller.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
+
+
+# What "drives" means for one evaluation: the robustness suite, the learning benches and the
+# comparison of methods all judge by it.
+BAR = {"progress_m": 50.0, "far_fraction": 0.90, "collisions_per_1000": 2.0}
+
+
+def drives(evaluation) -> bool:
+    """Whether an evaluation (its EvalMetrics, or its row of evals.csv) meets the driving bar:
+    at least 50 m along the road, at least 90 % far steps, at most 2 collisions per 1,000 steps."""
+    value = evaluation.__getitem__ if isinstance(evaluation, Mapping) else evaluation.__getattribute__
+    return (
+        float(value("progress_m")) >= BAR["progress_m"]
+        and float(value("far_fraction")) >= BAR["far_fraction"]
+        and float(value("collisions_per_1000")) <= BAR["collisions_per_1000"]
+    )
 
 
 class Policy(Protocol):
@@ -41,35 +57,57 @@ class EvalMetrics:
         )
 
 
-def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress: Callable[[int], None] | None = None) -> EvalMetrics:
-    """Run ``policy`` on ``env`` (a RoadEnv, or one with the same info keys) for ``steps`` steps."""
-    observation, _ = env.reset(seed=seed)
+class Tally:
+    """One drive's steps summed into EvalMetrics: what each step adds, said once for the
+    evaluation in-process and the scorer on the wire alike."""
+
+    def __init__(self) -> None:
+        self.steps = self.collisions = self.far = self.backward = 0
+        self.score = self.paper_score = self.progress_m = self.laps = 0.0
+
+    def add(self, reward: float, info: Mapping, track_length: float | None) -> None:
+        """A step: its reward and the env's info (``paper_reward``, ``collision``, ``far``,
+        ``backward``, ``progress_delta``); ``track_length`` None counts no laps."""
+        self.steps += 1
+        self.score += float(reward)
+        self.paper_score += float(info["paper_reward"])
+        self.collisions += bool(info["collision"])
+        self.far += bool(info["far"])
+        self.backward += bool(info["backward"])
+        self.progress_m += float(info["progress_delta"])
+        if track_length:
+            self.laps += float(info["progress_delta"]) / track_length  # roads may change between episodes
+
+    def metrics(self) -> EvalMetrics:
+        steps = max(self.steps, 1)
+        return EvalMetrics(
+            steps=self.steps, score=self.score, paper_score=self.paper_score, collisions=self.collisions,
+            collisions_per_1000=1000.0 * self.collisions / steps, far_fraction=self.far / steps, progress_m=self.progress_m,
+            laps=self.laps, backward_fraction=self.backward / steps,
+        )  # fmt: skip
+
+
+def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress: Callable[[int], None] | None = None,
+             on_step: Callable[[dict], None] | None = None) -> EvalMetrics:  # fmt: skip
+    """Run ``policy`` on ``env`` (a RoadEnv, or one with the same info keys) for ``steps`` steps.
+
+    ``on_step(info)`` sees every step's info, and the info of each reset (a path, a recording)."""
+    observation, info = env.reset(seed=seed)
     policy.reset()
-    score = paper_score = collisions = far = backward = 0
-    progress_m = laps = 0.0
+    if on_step is not None:
+        on_step(info)
+    tally = Tally()
     for step in range(steps):
         action = policy(observation)
         observation, reward, terminated, truncated, info = env.step(action)
-        score += reward
-        paper_score += info["paper_reward"]
-        collisions += bool(info["collision"])
-        far += bool(info["far"])
-        backward += action == 3
-        progress_m += info["progress_delta"]
-        laps += info["progress_delta"] / env.unwrapped.track_length  # roads may change between episodes
+        tally.add(reward, info, env.unwrapped.track_length)
+        if on_step is not None:
+            on_step(info)
         if terminated or truncated:
-            observation, _ = env.reset()
+            observation, info = env.reset()
             policy.reset()
+            if on_step is not None:
+                on_step(info)
         if progress is not None:
             progress(step)
-    return EvalMetrics(
-        steps=steps,
-        score=float(score),
-        paper_score=float(paper_score),
-        collisions=int(collisions),
-        collisions_per_1000=1000.0 * collisions / steps,
-        far_fraction=far / steps,
-        progress_m=float(progress_m),
-        laps=float(laps),
-        backward_fraction=backward / steps,
-    )
+    return tally.metrics()

@@ -19,14 +19,14 @@ import numpy as np
 import torch
 
 from agent import checkpoint
-from agent.config import TrainConfig, config_dict
+from agent.config import TrainConfig
 from agent.network import QNetwork
 from agent.preprocess import Preprocessor
 from robot_bridge import __version__
 from robot_bridge.actions import ACTION_NAMES
 from robot_bridge.errors import UserError
 from robot_bridge.modelspec import ModelSpec
-from robot_bridge.tomlconfig import from_dict
+from robot_bridge.tomlconfig import from_dict, to_dict
 
 
 @dataclass
@@ -41,7 +41,7 @@ class ExportReport:
 def model_spec(config: TrainConfig, payload: dict) -> ModelSpec:
     frame_shape = Preprocessor(config.observation, config.sim.image_shape).frame_shape
     table = config.sim.motion.table()
-    digest = hashlib.sha256(json.dumps(config_dict(config), sort_keys=True).encode()).hexdigest()[:16]
+    digest = hashlib.sha256(json.dumps(to_dict(config), sort_keys=True).encode()).hexdigest()[:16]
     return ModelSpec(
         image_shape=list(config.sim.image_shape),
         cameras=[c.name for c in config.sim.cameras],

@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from robot_bridge.actions import ACTION_NAMES
+
 
 class MaxPool2x2(nn.MaxPool2d):
     """``nn.MaxPool2d(2)``. Where no gradient will flow and the input is large (the target
@@ -40,7 +42,7 @@ def used_input_size(size: int, kernel: int = 8) -> int:
 
 
 class QNetwork(nn.Module):
-    def __init__(self, frame_stack: int, height: int, width: int, num_actions: int = 4, hidden: int = 256):
+    def __init__(self, frame_stack: int, height: int, width: int, num_actions: int = len(ACTION_NAMES), hidden: int = 256):
         super().__init__()
         self.input_shape = (frame_stack, height, width)
         self.used_height, self.used_width = used_input_size(height), used_input_size(width)

@@ -41,42 +41,84 @@ def collapses(scores: list[float], ratio: float = 0.3) -> int:
     return count
 
 
-def load_runs(root: str | Path) -> dict[str, list[list[dict]]]:
-    """Every run folder under ``root`` (any depth), grouped by method: {method: [rows per run]}."""
+def load_runs(root: str | Path) -> dict[str, dict[int, list[dict]]]:
+    """Every run folder under ``root`` (any depth), grouped by method (agent.reproduce's names):
+    {method: {seed: rows of evals.csv}}."""
     import json
 
-    runs: dict[str, list[list[dict]]] = {}
+    from agent.reproduce import method_of
+
+    runs: dict[str, dict[int, list[dict]]] = {}
     for evals in sorted(Path(root).rglob("evals.csv")):
         config_file = evals.parent / "config.json"
-        method = json.loads(config_file.read_text())["dqn"]["method"] if config_file.exists() else "unknown"
+        config = json.loads(config_file.read_text()) if config_file.exists() else {"dqn": {"method": "unknown"}}
         rows = read_evals(evals)
         if rows:
-            runs.setdefault(method, []).append(rows)
+            by_seed = runs.setdefault(method_of(config), {})
+            by_seed[int(config.get("seed", len(by_seed)))] = rows
     return runs
 
 
-def summary(runs: dict[str, list[list[dict]]], max_score: float) -> list[dict]:
-    """The results table: one row per method, each figure averaged over seeds."""
+METRICS = {"paper_score": "paper score", "score": "score as trained", "progress_m": "metres along the road"}
+
+
+def _series(rows: list[dict], metric: str) -> list[float]:
+    return [float(r[metric]) for r in rows]
+
+
+def summary(runs: dict[str, dict[int, list[dict]]], max_score: float, metric: str = "paper_score", ratio: float = 0.3) -> list[dict]:
+    """The results table: one row per method, each figure averaged over seeds; collapses are
+    evaluations below ``ratio`` of the running best by ``metric``."""
+    from agent.evaluation import drives
+
     table = []
-    for method, per_seed in sorted(runs.items()):
-        scores = [[float(r["paper_score"]) for r in rows] for rows in per_seed]
-        last5 = [rows[-5:] for rows in per_seed]
+    for method, by_seed in sorted(runs.items()):
+        per_seed = list(by_seed.values())
+        scores = [_series(rows, "paper_score") for rows in per_seed]
+        progress = [_series(rows, "progress_m") for rows in per_seed]
         first_90 = [next((i + 1 for i, s in enumerate(run) if s >= 0.9 * max_score), None) for run in scores]
         reached = [f for f in first_90 if f is not None]
+        at_bar = [next((i + 1 for i, r in enumerate(rows) if drives(r)), None) for rows in per_seed]
+        reached_bar = [f for f in at_bar if f is not None]
         table.append({
             "method": method, "seeds": len(scores), "evaluations": min(len(s) for s in scores),
             "final": float(np.mean([s[-1] for s in scores])), "best": float(np.mean([max(s) for s in scores])),
-            "last5": float(np.mean([np.mean(s[-5:]) for s in scores])), "collapses": sum(collapses(s) for s in scores),
+            "last5": float(np.mean([np.mean(s[-5:]) for s in scores])),
+            "collapses": sum(collapses(_series(rows, metric), ratio) for rows in per_seed),
             "first_90": f"{np.mean(reached):.1f} ({len(reached)}/{len(scores)} seeds)" if reached else "never",
+            "first_at_bar": f"{np.mean(reached_bar):.1f} ({len(reached_bar)}/{len(scores)} seeds)" if reached_bar else "never",
             # A high paper score can be earned by rocking in place: say how far the robot drove.
-            "last5_progress_m": float(np.mean([np.mean([float(r["progress_m"]) for r in rows]) for rows in last5])),
-            "last5_backward": float(np.mean([np.mean([float(r["backward_fraction"]) for r in rows]) for rows in last5])),
+            "final_progress_m": float(np.mean([p[-1] for p in progress])), "best_progress_m": float(np.mean([max(p) for p in progress])),
+            "last5_progress_m": float(np.mean([np.mean(p[-5:]) for p in progress])),
+            "last5_backward": float(np.mean([np.mean(_series(rows[-5:], "backward_fraction")) for rows in per_seed])),
         })  # fmt: skip
     return table
 
 
-def plot_scores(runs: dict[str, list[list[dict]]], out: str | Path, max_score: float | None = None) -> None:
-    """Figure 6: score per evaluation, mean and min-max band over seeds, one panel per method."""
+def paired_difference(runs: dict[str, dict[int, list[dict]]], method: str, baseline: str, metric: str = "progress_m", ratio: float = 0.3,
+                      resamples: int = 10_000, seed: int = 0) -> dict:  # fmt: skip
+    """``method`` minus ``baseline`` on the seeds both ran (identical runs until a first restore),
+    per seed: the mean metres along the road of the last five evaluations, and the collapses by
+    ``metric``; each with the mean difference and a bootstrap 95 % interval over seeds."""
+    seeds = sorted(set(runs[method]) & set(runs[baseline]))
+    if not seeds:
+        raise ValueError(f"{method} and {baseline} share no seed")
+    rng = np.random.default_rng(seed)
+    result: dict = {"method": method, "baseline": baseline, "seeds": seeds}
+    measures = {
+        "last5_progress_m": lambda rows: float(np.mean(_series(rows[-5:], "progress_m"))),
+        "collapses": lambda rows: float(collapses(_series(rows, metric), ratio)),
+    }
+    for name, measure in measures.items():
+        differences = np.array([measure(runs[method][s]) - measure(runs[baseline][s]) for s in seeds])
+        means = differences[rng.integers(0, len(seeds), (resamples, len(seeds)))].mean(axis=1)
+        low, high = np.percentile(means, [2.5, 97.5])
+        result[name] = {"per_seed": differences.tolist(), "mean": float(differences.mean()), "ci95": [float(low), float(high)]}
+    return result
+
+
+def plot_scores(runs: dict[str, dict[int, list[dict]]], out: str | Path, max_score: float | None = None, metric: str = "paper_score") -> None:
+    """Figure 6: ``metric`` per evaluation, mean and min-max band over seeds, one panel per method."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -86,21 +128,22 @@ def plot_scores(runs: dict[str, list[list[dict]]], out: str | Path, max_score: f
     if not methods:
         raise ValueError("no runs with evaluations found")
     fig, axes = plt.subplots(1, len(methods), figsize=(6 * len(methods), 4.2), sharey=True, squeeze=False)
-    titles = {"original": "(a) original DQN", "best-target": "(b) DQN keeping the best target network"}
+    titles = {"original": "(a) original DQN", "best-target": "(b) DQN keeping the best target network",
+              "best-target-progress": "(c) keeping the best target, by metres driven"}  # fmt: skip
     for ax, method in zip(axes[0], methods):
-        length = min(len(rows) for rows in runs[method])
-        scores = np.array([[float(r["paper_score"]) for r in rows[:length]] for rows in runs[method]])
+        length = min(len(rows) for rows in runs[method].values())
+        values = np.array([_series(rows[:length], metric) for rows in runs[method].values()])
         x = np.arange(1, length + 1)
-        for run in scores:
+        for run in values:
             ax.plot(x, run, color="gray", alpha=0.35, lw=0.8)
-        ax.fill_between(x, scores.min(0), scores.max(0), alpha=0.25, label="min-max over seeds")
-        ax.plot(x, scores.mean(0), lw=2, label=f"mean of {len(scores)} seeds")
-        if max_score:
+        ax.fill_between(x, values.min(0), values.max(0), alpha=0.25, label="min-max over seeds")
+        ax.plot(x, values.mean(0), lw=2, label=f"mean of {len(values)} seeds")
+        if max_score and metric == "paper_score":
             ax.axhline(max_score, color="k", ls=":", lw=1, label="maximum possible")
         ax.set_title(titles.get(method, method))
         ax.set_xlabel("evaluation (test run)")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("accumulated reward in the test run")
+    axes[0][0].set_ylabel({"paper_score": "accumulated reward in the test run"}.get(metric, f"{METRICS[metric]} in the test run"))
     axes[0][0].legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(out, dpi=100)

@@ -24,6 +24,7 @@ class Batch:
     rewards: np.ndarray  # (B,) float32
     terminals: np.ndarray  # (B,) float32: 1 where the episode terminated (not truncated)
     next_observations: np.ndarray  # (B, k, h, w) uint8, channels-last in memory
+    steps: np.ndarray | None = None  # (B,) float32: env steps to next_observations (n-step returns); None: 1
 
 
 class ReplayBuffer:
@@ -100,8 +101,12 @@ class ReplayBuffer:
         pixels = cv2.merge(planes).reshape(len(streams), h, w, self.frame_stack)
         return pixels.transpose(0, 3, 1, 2)
 
-    def sample(self, batch_size: int) -> Batch:
-        """Transitions drawn uniformly from those whose frames are all still held."""
+    def sample(self, batch_size: int, n_step: int = 1, gamma: float = 1.0) -> Batch:
+        """Transitions drawn uniformly from those whose frames are all still held.
+
+        With ``n_step`` > 1 each reward is the discounted sum of up to ``n_step`` rewards, and
+        the next observation the state that many steps later, fewer where the episode ends or
+        the stream's newest frame comes first (``Batch.steps`` says how many)."""
         if len(self) == 0:
             raise ValueError("the replay buffer holds no transitions yet")
         streams = np.empty(0, np.int64)
@@ -115,12 +120,23 @@ class ReplayBuffer:
             streams, positions = np.concatenate([streams, s[ok]]), np.concatenate([positions, p[ok]])
         streams, positions = streams[:batch_size], positions[:batch_size]
         slots = positions % self.per_stream
+        rewards = self.rewards[streams, slots].copy()
+        terminals = self.terminals[streams, slots].copy()
+        steps = np.ones(batch_size, np.int64)
+        going = ~terminals & self.has_action[streams, (positions + 1) % self.per_stream]
+        for j in range(1, n_step):
+            later = (positions + j) % self.per_stream
+            rewards[going] += gamma**j * self.rewards[streams[going], later[going]]
+            terminals[going] = self.terminals[streams[going], later[going]]
+            steps[going] += 1
+            going &= ~terminals & self.has_action[streams, (positions + j + 1) % self.per_stream]
         return Batch(
             observations=self._stacks(streams, positions),
             actions=self.actions[streams, slots].astype(np.int64),
-            rewards=self.rewards[streams, slots],
-            terminals=self.terminals[streams, slots].astype(np.float32),
-            next_observations=self._stacks(streams, positions + 1),
+            rewards=rewards,
+            terminals=terminals.astype(np.float32),
+            next_observations=self._stacks(streams, positions + steps),
+            steps=steps.astype(np.float32) if n_step > 1 else None,
         )
 
     _STATE = ("frames", "actions", "rewards", "terminals", "has_action", "episode_start", "position", "current_start")

@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.evaluation import EvalMetrics, evaluate
+from agent.evaluation import BAR, drives, evaluate
 
-BAR = {"progress_m": 50.0, "far_fraction": 0.90, "collisions_per_1000": 2.0}  # per evaluation of STEPS steps
 STEPS = 3000
 
 
@@ -96,14 +95,6 @@ SUITE: tuple[Condition, ...] = (
 )  # fmt: skip
 TINY = tuple(c for c in SUITE if c.name in ("plain figure-8", "image 40 % brighter", "camera 3 cm lower"))
 SUITES = {"standard": SUITE, "tiny": TINY}
-
-
-def drives(metrics: EvalMetrics) -> bool:
-    return (
-        metrics.progress_m >= BAR["progress_m"]
-        and metrics.far_fraction >= BAR["far_fraction"]
-        and metrics.collisions_per_1000 <= BAR["collisions_per_1000"]
-    )
 
 
 def load_policy(target: str):

@@ -3,7 +3,8 @@
 A loop of small parts, donkeycar style: **sensors** (the latest camera frame and scan from
 zenoh, stale and out-of-order samples dropped), **policy** (the training pipeline's numpy
 preprocessing, then onnxruntime), **command** (the action's twist on ``cmd_vel``, with a
-sequence number) and a **supervisor** that ticks every period T: it stops the robot when
+sequence number; then the decision itself, its Q-values, action and latency, on
+``policy/decision`` for viewers and recordings) and a **supervisor** that ticks every period T: it stops the robot when
 frames stop coming (about 2.5 T), warns when the loop overruns its period, and prints a
 status line once a second. A decision is made as soon as a new frame arrives, at most one
 per frame, so the latency from frame to command is the loop's own work.
@@ -55,8 +56,38 @@ class OnnxPolicy:
     def reset(self) -> None:
         self.frames.reset()
 
+    def think(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """The Q-values, one per action, of the frame stack this observation completes."""
+        return self.q_values(self.frames(observation["camera"]))[0]
+
     def __call__(self, observation: dict[str, np.ndarray]) -> int:
-        return int(self.q_values(self.frames(observation["camera"])).argmax())
+        return int(self.think(observation).argmax())
+
+
+def decision_latency(policy: OnnxPolicy, repeats: int) -> dict:
+    """One decision's time in ms (preprocessing and inference), back to back and, as on a robot,
+    after an idle control period with cold caches: ``dqnbot bench-runtime``."""
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (64, *policy.spec.image_shape), dtype=np.uint8)
+    for image in images[:10]:
+        policy({"camera": image})
+
+    def decisions_ms(count: int, idle_s: float) -> np.ndarray:
+        times = np.empty(count)
+        for i in range(count):
+            time.sleep(idle_s)
+            start = time.perf_counter()
+            policy({"camera": images[i % len(images)]})
+            times[i] = time.perf_counter() - start
+        return 1000 * times
+
+    back_to_back = decisions_ms(repeats, 0.0)
+    period_s = policy.spec.period_s
+    at_period = decisions_ms(max(10, min(repeats, int(5.0 / period_s))), period_s)
+    return {
+        "decision_ms_p50": round(float(np.percentile(back_to_back, 50)), 4), "decision_ms_p99": round(float(np.percentile(back_to_back, 99)), 4),
+        "period_s": period_s, "decision_after_idle_period_ms_p50": round(float(np.percentile(at_period, 50)), 4),
+    }  # fmt: skip
 
 
 def check_sensors(spec: ModelSpec, camera: protocol.CameraFrame | None, scan: protocol.Scan | None) -> None:
@@ -105,6 +136,8 @@ class Runtime:
         self.stats = RuntimeStats()
         self.sequencer = protocol.Sequencer()
         self.publishers = Publishers(session, keys, ("cmd_vel",))
+        self.decisions = Publishers(session, keys, ("decision",))  # its own, so that cmd_vel leaves alone and at once
+        self.decision_sequencer = protocol.Sequencer()
         self.subscribers = [
             session.declare_subscriber(keys.camera, self.inbox.subscriber("camera")),
             session.declare_subscriber(keys.scan, self.inbox.subscriber("scan")),
@@ -114,7 +147,6 @@ class Runtime:
         self.status = StatusLine("dqnbot run", status_every_s, out)
         self.last_frame_at = -np.inf
         self.stopped_for_staleness = False
-        self.scan: protocol.Scan | None = None
         self._checks = {"camera": lambda frame: check_sensors(policy.spec, frame, None), "scan": lambda scan: check_sensors(policy.spec, None, scan)}
         self._window = _recent()  # latencies since the last status line (bounded: status lines may be off)
 
@@ -126,9 +158,10 @@ class Runtime:
     def stop_robot(self) -> None:
         self.publish(0.0, 0.0)
 
-    def decide(self, frame: protocol.CameraFrame, arrived: float) -> None:
+    def decide(self, frame: protocol.CameraFrame, arrived: float, frame_seq: int) -> None:
         started = time.perf_counter()
-        action = self.policy({"camera": frame.image})
+        q_values = self.policy.think({"camera": frame.image})
+        action = int(q_values.argmax())
         linear, angular = self.policy.table[action]
         self.publish(float(linear), float(angular))
         published = time.perf_counter()
@@ -137,6 +170,8 @@ class Runtime:
         self.stats.latencies_ms.append(latency_ms)
         self.stats.decision_ms.append(1000 * (published - started))
         self._window.append(latency_ms)
+        meta = self.decision_sequencer.next()
+        self.decisions.put({"decision": protocol.Decision(q_values, action, frame_seq, latency_ms, meta.stamp_ns)}, meta)
 
     def handle(self, item) -> None:
         # A sample the model cannot use is dropped like a malformed one; a robot that sends only such stops the runtime.
@@ -147,8 +182,8 @@ class Runtime:
             return
         message, meta = decoded
         if item.topic == "scan":
-            self.scan = message
-        elif item.topic == "collision":
+            return  # checked against the model above; the policy drives from the camera alone
+        if item.topic == "collision":
             if message.value:  # the episode ended: the next frame starts a new stack
                 self.policy.reset()
         elif self.camera_order.accept(meta):
@@ -157,7 +192,7 @@ class Runtime:
                 print("dqnbot run: camera frames are back, driving again", file=self.out, flush=True)
                 self.stopped_for_staleness = False
                 self.policy.reset()
-            self.decide(message, item.arrived)
+            self.decide(message, item.arrived, meta.seq)
         else:
             self.counters.out_of_order = self.camera_order.out_of_order
 
@@ -201,3 +236,4 @@ class Runtime:
         for subscriber in self.subscribers:
             subscriber.undeclare()
         self.publishers.undeclare()
+        self.decisions.undeclare()

@@ -12,7 +12,7 @@ import csv
 import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import torch
 
 from agent import checkpoint
 from agent.allocator import keep_freed_memory
-from agent.config import TrainConfig, config_dict
+from agent.config import TrainConfig
 from agent.dqn import DQN, resolve_device
 from agent.evaluation import EvalMetrics, evaluate
 from agent.policy import TorchPolicy
@@ -28,7 +28,7 @@ from agent.preprocess import FrameStack, Preprocessor
 from agent.progress import progress_bar
 from agent.replay import ReplayBuffer
 from robot_bridge.errors import UserError
-from robot_bridge.tomlconfig import from_dict, merge
+from robot_bridge.tomlconfig import from_dict, merge, to_dict
 
 EVAL_COLUMNS = [
     "evaluation", "env_steps", "updates", "wall_s", "score", "paper_score", "collisions_per_1000", "far_fraction",
@@ -69,7 +69,7 @@ class RunLog:
             writer.writerows(rows)
         os.replace(rewritten, self.csv_path)
         self.rows = rows
-        (run_dir / "config.json").write_text(json.dumps(config_dict(config), indent=2))
+        (run_dir / "config.json").write_text(json.dumps(to_dict(config), indent=2))
         from torch.utils.tensorboard import SummaryWriter
 
         self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"), purge_step=resume_step)
@@ -202,7 +202,7 @@ def train(
         checkpoint.save(
             latest,
             {
-                "config": config_dict(config),
+                "config": to_dict(config),
                 "step": step,
                 "dqn": agent.state_dict(),
                 "network": agent.online.state_dict(),
@@ -215,10 +215,12 @@ def train(
         nonlocal eval_env
         from sim import RoadEnv
 
-        eval_env = eval_env or RoadEnv(config.sim)
+        if eval_env is None:
+            episode_steps = config.evaluation.episode_steps or config.sim.max_episode_steps
+            eval_env = RoadEnv(replace(config.sim, max_episode_steps=episode_steps))
         policy = TorchPolicy(config, agent.q_values, config.evaluation.epsilon, seed=config.evaluation.seed)
         metrics = evaluate(eval_env, policy, config.evaluation.steps, seed=config.evaluation.seed)
-        decision = agent.after_evaluation(metrics.score)
+        decision = agent.after_evaluation(getattr(metrics, dqn_cfg.best_target.metric))
         row = {
             "evaluation": len(log.rows) + 1, "env_steps": step, "updates": agent.updates, "wall_s": round(wall_s, 2),
             **{key: round(value, 4) if isinstance(value, float) else value for key, value in metrics.as_dict().items() if key in EVAL_COLUMNS},
@@ -226,7 +228,7 @@ def train(
         }  # fmt: skip
         log.evaluation(row)
         if decision == "new-best":
-            checkpoint.save(run_dir / "best.pt", {"config": config_dict(config), "step": step, "score": metrics.score, "network": agent.best_state})
+            checkpoint.save(run_dir / "best.pt", {"config": to_dict(config), "step": step, "score": metrics.score, "network": agent.best_state})
         save_checkpoint()
         return metrics
 
@@ -275,7 +277,7 @@ def train(
                 credit += n * dqn_cfg.updates_per_step
                 while credit >= 1.0:
                     credit -= 1.0
-                    losses.append(agent.update(buffer.sample(dqn_cfg.batch_size), step))
+                    losses.append(agent.update(buffer.sample(dqn_cfg.batch_size, dqn_cfg.n_step, dqn_cfg.gamma), step))
                     if agent.updates % config.evaluation.interval == 0:
                         wall_s = wall_at_start + elapsed()
                         last_eval = f"{run_evaluation().score:.0f}"

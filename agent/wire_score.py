@@ -2,7 +2,8 @@
 
 Listens to scan, collision and odom (and the simulator's progress, when there is one) and
 groups them by sequence number: one complete group is one control step. The reward is the
-simulator's own function, with "backward" read from the commanded velocity in odom.
+simulator's own function (``sim.reward``), with "backward" read from the velocity odom reports
+(the simulator's wheels', or the bridge's): the wire carries no other record of the command.
 """
 
 from __future__ import annotations
@@ -12,13 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.evaluation import EvalMetrics
+from agent.evaluation import EvalMetrics, Tally
 from robot_bridge import protocol
 from robot_bridge.errors import UserError
 from robot_bridge.node import Counters, Inbox, decode_incoming
 from robot_bridge.protocol import Keys
 from sim.config import RewardConfig
-from sim.core import is_far, rewards
+from sim.reward import is_backward, is_far, rewards
 
 TOPICS = ("scan", "collision", "odom", "progress")
 REQUIRED = {"scan", "collision", "odom"}
@@ -40,17 +41,15 @@ class WireScorer:
 
     def run(self, steps: int, timeout_s: float = 5.0, progress=None) -> WireScore:
         pending: dict[int, dict] = {}
-        score = paper = collisions = far_steps = backward = 0
-        progress_m = 0.0
+        tally = Tally()
         path = []
-        counted = 0
         required = set(REQUIRED)  # the simulator also sends progress: from the first one on, wait for it too
         last_seen = time.monotonic()
-        while counted < steps:
+        while tally.steps < steps:
             item = self.inbox.get(timeout=0.2)
             if item is None:
                 if time.monotonic() - last_seen > timeout_s:
-                    raise UserError(f"no complete sensor set for {timeout_s} s after {counted} steps: is the robot publishing?")
+                    raise UserError(f"no complete sensor set for {timeout_s} s after {tally.steps} steps: is the robot publishing?")
                 continue
             last_seen = time.monotonic()
             decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
@@ -71,22 +70,14 @@ class WireScorer:
             scan, collided, odom = group["scan"], group["collision"].value, group["odom"]
             far = bool(is_far(scan.ranges_m, self.reward))
             delta = group["progress"].value if "progress" in group else 0.0
-            reward, paper_reward = rewards(self.reward, far, odom.linear < 0, collided, delta)
-            score += float(reward)
-            paper += float(paper_reward)
-            collisions += collided
-            far_steps += far
-            backward += odom.linear < 0
-            progress_m += delta
+            backward = bool(is_backward(odom.linear))
+            reward, paper_reward = rewards(self.reward, far, backward, collided, delta)
+            info = {"paper_reward": paper_reward, "collision": collided, "far": far, "backward": backward, "progress_delta": delta}
+            tally.add(float(reward), info, self.track_length)
             path.append((odom.x, odom.y, odom.heading))
-            counted += 1
             if progress is not None:
-                progress(counted)
-        metrics = EvalMetrics(
-            steps=steps, score=score, paper_score=paper, collisions=int(collisions), collisions_per_1000=1000.0 * collisions / steps,
-            far_fraction=far_steps / steps, progress_m=progress_m, laps=progress_m / self.track_length if self.track_length else 0.0,
-            backward_fraction=backward / steps,
-        )  # fmt: skip
+                progress(tally.steps)
+        metrics = tally.metrics()
         return WireScore(metrics, np.array(path))
 
     def close(self) -> None:

@@ -19,9 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from machine import describe  # noqa: E402
 
-
-def meets_bar(row: dict) -> bool:
-    return float(row["far_fraction"]) >= 0.9 and float(row["collisions_per_1000"]) <= 2.0 and float(row["progress_m"]) >= 50.0
+from agent.evaluation import drives  # noqa: E402
 
 
 def plot(runs: dict[int, list[dict]], out: Path, preset: str) -> None:
@@ -60,11 +58,11 @@ def robustness_of(run_dir: Path, suite: str, workers: int) -> dict:
     else:
         rows = robustness.run_suite([str(run_dir)], robustness.SUITES[suite], workers=workers)
         robustness.write_json(rows, done)
-    drives = sum(r["drives"] for r in rows)
+    driven = sum(r["drives"] for r in rows)
     plain = next(r for r in rows if r["condition"] == "plain figure-8")
     return {
-        "suite_drives": drives, "suite_conditions": len(rows), "plain_drives": plain["drives"], "plain_progress_m": round(plain["progress_m"], 1),
-        "failed": [r["condition"] for r in rows if not r["drives"]], "robust": plain["drives"] and drives >= 0.9 * len(rows),
+        "suite_drives": driven, "suite_conditions": len(rows), "plain_drives": plain["drives"], "plain_progress_m": round(plain["progress_m"], 1),
+        "failed": [r["condition"] for r in rows if not r["drives"]], "robust": plain["drives"] and driven >= 0.9 * len(rows),
     }  # fmt: skip
 
 
@@ -93,7 +91,7 @@ def main() -> None:
         with open(run_dir / "evals.csv") as f:
             rows = list(csv.DictReader(f))
         runs[seed] = rows
-        first = next((r for r in rows if meets_bar(r)), None)
+        first = next((r for r in rows if drives(r)), None)
         reached += first is not None
         best = max(rows, key=lambda r: float(r["paper_score"])) if rows else {}
         suite = robustness_of(run_dir, args.suite, args.workers) if args.suite else {}
@@ -102,13 +100,14 @@ def main() -> None:
             "bench": "learning_curve", "preset": args.preset, "seed": seed, "minutes": args.minutes, **suite,
             "bar_reached_s": float(first["wall_s"]) if first else None,
             "bar_eval": {k: first[k] for k in ("far_fraction", "collisions_per_1000", "progress_m", "laps")} if first else None,
-            "evals_at_bar": sum(map(meets_bar, rows)), "evals": len(rows),
+            "evals_at_bar": sum(map(drives, rows)), "evals": len(rows),
             "best_paper_score": float(best.get("paper_score", "nan")), "env_steps": result.env_steps,
-            "env_steps_per_s": round(result.env_steps_per_s, 1), "updates_per_s": round(result.updates_per_s, 1),
+            # over the whole run, which earlier calls may have trained
+            "env_steps_per_s": round(result.env_steps / max(result.wall_s, 1e-9), 1), "updates_per_s": round(result.updates / max(result.wall_s, 1e-9), 1),
         }), flush=True)  # fmt: skip
     Path(args.png).parent.mkdir(parents=True, exist_ok=True)
     plot(runs, Path(args.png), args.preset)
-    at_bar = sum(sum(map(meets_bar, rows)) for rows in runs.values())
+    at_bar = sum(sum(map(drives, rows)) for rows in runs.values())
     summary = f"{reached}/{len(args.seeds)} seeds reached the bar; {at_bar} of {sum(map(len, runs.values()))} evaluations at it"
     if args.suite:
         summary += f"; {robust}/{len(args.seeds)} seeds' best networks drive in at least 90 % of the {args.suite} suite and on the plain figure-8"

@@ -5,7 +5,9 @@ A fake robot in its own process publishes camera and scan at ``--rate`` Hz; ``ag
 runs in this process and times each decision from the moment zenoh's receive thread handed the
 camera sample over to the moment its command was published: on zenoh's default transport, on
 its low-latency one (``low_latency``), and on the default one with two onnxruntime threads
-(``onnxruntime_threads_2``, as ``dqnbot run --threads 2``). ``decision_in_loop_ms_p50`` is the
+(``onnxruntime_threads_2``, as ``dqnbot run --threads 2``), and on the default one with
+``dqnbot view`` watching the namespace and a Foxglove client subscribed to all it serves
+(``viewer_attached``: the viewer must not slow the runtime). ``decision_in_loop_ms_p50`` is the
 part spent preprocessing, inferring and publishing; compare it with ``onnxruntime_ms_p50``,
 measured back to back: between frames the CPU goes idle, and the same work then runs two to
 three times slower.
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import socket
 import sys
@@ -93,8 +96,35 @@ with open_session(SessionOptions(listen=(endpoint,), low_latency=low_latency)) a
 """
 
 
-def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, threads: int = 1) -> dict:
-    """A fake robot in its own process publishes camera and scan; the runtime runs here."""
+def _foxglove_client(port: int, stop) -> None:
+    """Subscribe to every channel ``dqnbot view`` serves on ``port``, and read until ``stop``."""
+    from websockets.sync.client import connect
+
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    with ws:
+        subscribed = 0
+        while not stop.is_set():
+            try:
+                frame = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            if isinstance(frame, str) and json.loads(frame)["op"] == "advertise":
+                channels = json.loads(frame)["channels"]
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": subscribed + i + 1, "channelId": c["id"]} for i, c in enumerate(channels)]}))
+                subscribed += len(channels)
+
+
+def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, threads: int = 1, viewer: bool = False) -> dict:
+    """A fake robot in its own process publishes camera and scan; the runtime runs here; with
+    ``viewer``, ``dqnbot view`` runs in a third process, a Foxglove client attached to it."""
     import subprocess
 
     from agent.runtime import OnnxPolicy, Runtime
@@ -105,6 +135,15 @@ def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, th
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     robot = subprocess.Popen([sys.executable, "-c", ROBOT, endpoint, str(frames), str(rate_hz), str(int(low_latency))])
+    view = client = None
+    stop_client = multiprocessing.Event()
+    if viewer:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        view = subprocess.Popen([sys.executable, "-m", "agent.cli", "view", "--connect", endpoint, "--port", str(port)], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+        client = multiprocessing.Process(target=_foxglove_client, args=(port, stop_client))  # as Foxglove's app is: another process
+        client.start()
     time.sleep(0.5)
     with open_session(SessionOptions(connect=(endpoint,), low_latency=low_latency)) as brain, open(os.devnull, "w") as quiet:
         runtime = Runtime(brain, protocol.Keys(), OnnxPolicy(model, threads), status_every_s=0, out=quiet)
@@ -113,6 +152,11 @@ def loop_latency(model: Path, frames: int, rate_hz: float, low_latency: bool, th
         robot.wait()
         thread.join(10)
         runtime.close()
+    if view is not None:
+        stop_client.set()
+        client.join(10)
+        view.terminate()
+        view.wait(20)
     latencies = np.array(runtime.stats.latencies_ms)[10:]
     return {
         "decisions": runtime.stats.decisions,
@@ -132,6 +176,7 @@ def main() -> None:
     result.update(loop_latency(MODEL, args.frames, args.rate, low_latency=False))
     result["low_latency"] = loop_latency(MODEL, args.frames, args.rate, low_latency=True)
     result["onnxruntime_threads_2"] = loop_latency(MODEL, args.frames, args.rate, low_latency=False, threads=2)
+    result["viewer_attached"] = loop_latency(MODEL, args.frames, args.rate, low_latency=False, viewer=True)
     awake = cpus_kept_awake()
     if isinstance(awake, str):
         result["cpus_awake"] = {"unavailable": awake}

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import struct
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -28,6 +28,18 @@ BOOL = "std_msgs/msg/Bool"
 FLOAT64 = "std_msgs/msg/Float64"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+DECISION = "dqnbot_msgs/msg/Decision"
+
+# The policy's decision has no standard ROS 2 message; this one is registered with the typestore,
+# so it travels as CDR like the others and a recording carries its definition for Foxglove.
+DECISION_MSG = """\
+# One decision of the runtime: what the policy thought of the frame numbered frame_seq.
+std_msgs/Header header        # stamp: when the command went out; frame_id: base_link
+uint64 frame_seq              # the camera sample's sequence number (its attachment's)
+float32[] q_values            # one per action, in the model's action order
+uint8 action                  # the action taken: the index of the largest Q-value
+float32 latency_ms            # from the frame's arrival to the command's publication
+"""
 
 
 class ProtocolError(ValueError):
@@ -74,6 +86,11 @@ class Keys:
         return f"{self.namespace}/sim/reset"
 
     @property
+    def decision(self) -> str:
+        """Runtime only: each decision's Q-values, action and latency."""
+        return f"{self.namespace}/policy/decision"
+
+    @property
     def progress(self) -> str:
         """Simulator only: metres along the centre line since the episode began (ground truth)."""
         return f"{self.namespace}/sim/progress"
@@ -86,14 +103,19 @@ class Keys:
         return f"{self.namespace}/**"
 
 
-TOPIC_TYPES = {"camera": IMAGE, "scan": LASER_SCAN, "collision": BOOL, "odom": ODOMETRY, "cmd_vel": TWIST_STAMPED, "estop": BOOL, "progress": FLOAT64}
+TOPIC_TYPES = {
+    "camera": IMAGE, "scan": LASER_SCAN, "collision": BOOL, "odom": ODOMETRY, "cmd_vel": TWIST_STAMPED, "estop": BOOL, "progress": FLOAT64,
+    "decision": DECISION,
+}  # fmt: skip
 
 
 @lru_cache(maxsize=1)
 def typestore():
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    return get_typestore(Stores.ROS2_HUMBLE)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(DECISION_MSG, DECISION))
+    return store
 
 
 def encoding_for(msgtype: str) -> str:
@@ -188,12 +210,12 @@ class Command:
 
 
 @dataclass
-class Sample:
-    """A decoded sample: its message and its attachment."""
-
-    message: object
-    meta: Meta
-    extra: dict = field(default_factory=dict)
+class Decision:
+    q_values: np.ndarray  # (actions,) float32
+    action: int
+    frame_seq: int
+    latency_ms: float
+    stamp_ns: int = 0
 
 
 def _stamp(ns: int):
@@ -249,6 +271,12 @@ def to_ros(message: object):
     if isinstance(message, Command):
         twist = t["geometry_msgs/msg/Twist"](linear=_vector3(message.linear), angular=_vector3(z=message.angular))
         return t[TWIST_STAMPED](header=_header(message.stamp_ns, "base_link"), twist=twist), TWIST_STAMPED
+    if isinstance(message, Decision):
+        ros = t[DECISION](
+            header=_header(message.stamp_ns, "base_link"), frame_seq=int(message.frame_seq), q_values=np.asarray(message.q_values, np.float32),
+            action=int(message.action), latency_ms=float(message.latency_ms),
+        )  # fmt: skip
+        return ros, DECISION
     raise TypeError(f"no wire form for {type(message).__name__}")
 
 
@@ -284,6 +312,11 @@ def from_ros(ros, msgtype: str) -> object:
         if not (math.isfinite(linear) and math.isfinite(angular)):
             raise ProtocolError("command with a non-finite velocity")
         return Command(linear, angular, _ns(ros.header))
+    if msgtype == DECISION:
+        q_values = np.asarray(ros.q_values, np.float32)
+        if len(q_values) == 0 or not np.isfinite(q_values).all() or ros.action >= len(q_values):
+            raise ProtocolError("decision with no Q-values, a non-finite one, or an action without a Q-value")
+        return Decision(q_values, int(ros.action), int(ros.frame_seq), float(ros.latency_ms), _ns(ros.header))
     raise ProtocolError(f"unexpected message type {msgtype}")
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -43,14 +44,22 @@ PALETTE = palette(AppearanceConfig())  # the paper's world
 
 
 def textured_class_map(track: Track, appearance: AppearanceConfig) -> np.ndarray:
-    """The track's class map with the floor split into TEXTURE_LEVELS classes by a seeded pattern."""
+    """The track's class map with the floor split into TEXTURE_LEVELS classes by a seeded pattern
+    (shared, read-only: a random road is met again and again in training)."""
+    return _textured_class_map(track, appearance.texture_scale_m, appearance.texture_seed)
+
+
+@lru_cache(maxsize=64)
+def _textured_class_map(track: Track, texture_scale_m: float, texture_seed: int) -> np.ndarray:
     n = track.class_map.shape[0]
-    cells = max(2, int(round(track.config.arena_m / appearance.texture_scale_m)))
-    coarse = np.random.default_rng(appearance.texture_seed).standard_normal((cells, cells)).astype(np.float32)
+    cells = max(2, int(round(track.config.arena_m / texture_scale_m)))
+    coarse = np.random.default_rng(texture_seed).standard_normal((cells, cells)).astype(np.float32)
     pattern = cv2.resize(coarse, (n, n), interpolation=cv2.INTER_CUBIC)
     ranks = np.argsort(np.argsort(pattern, axis=None)).reshape(n, n)  # equal shares of each level
     levels = (ranks * TEXTURE_LEVELS // ranks.size).astype(np.uint8)
-    return np.where(track.class_map == FLOOR, TEXTURED_FLOOR + levels, track.class_map).astype(np.uint8)
+    textured = np.where(track.class_map == FLOOR, TEXTURED_FLOOR + levels, track.class_map).astype(np.uint8)
+    textured.flags.writeable = False
+    return textured
 
 
 class Camera:

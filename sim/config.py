@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 from robot_bridge.actions import ACTION_NAMES, MotionConfig
 from robot_bridge.config import DriveConfig
@@ -238,6 +238,8 @@ class RandomizationConfig:
     frame_repeat: tuple[float, float] = (0.0, 0.0)  # probability that a step delivers the previous frame again
     range_noise_m: tuple[float, float] = (0.0, 0.0)
     range_dropout: tuple[float, float] = (0.0, 0.0)  # probability that a beam reads nothing
+    # each parameter's chance, per episode, of being drawn from its range rather than left at its identity
+    chance: float = 1.0
 
     LIMITS = {  # what each range may span: beyond, the simulated robot would be a different robot
         "brightness": (0.05, 10.0), "contrast": (0.0, 5.0), "gamma": (0.1, 10.0), "channel_gain": (0.0, 5.0),
@@ -253,10 +255,11 @@ class RandomizationConfig:
             low, high = getattr(self, name)
             check(low <= high, f"{path}.{name}", f"the range's low end must not exceed its high end, got [{low}, {high}]")
             check(lowest <= low and high <= highest, f"{path}.{name}", f"must lie within [{lowest}, {highest}], got [{low}, {high}]")
+        check(0.0 <= self.chance <= 1.0, f"{path}.chance", f"must be in [0, 1], got {self.chance}")
 
     @property
     def enabled(self) -> bool:
-        return any(getattr(self, f.name) != f.default for f in fields(self))
+        return self.chance > 0 and any(getattr(self, name) != getattr(RandomizationConfig, name) for name in self.LIMITS)
 
     @property
     def moves_cameras(self) -> bool:
@@ -267,13 +270,13 @@ class RandomizationConfig:
         if scale >= 1.0:
             return self
         out = {}
-        for f in fields(self):
-            identity = f.default[0]
-            low, high = getattr(self, f.name)
-            out[f.name] = (identity + scale * (low - identity), identity + scale * (high - identity))
-            if f.name == "action_delay_steps":
-                out[f.name] = (int(math.floor(out[f.name][0])), int(math.floor(out[f.name][1])))
-        return RandomizationConfig(**out)
+        for name in self.LIMITS:
+            identity = getattr(RandomizationConfig, name)[0]
+            low, high = getattr(self, name)
+            out[name] = (identity + scale * (low - identity), identity + scale * (high - identity))
+            if name == "action_delay_steps":
+                out[name] = (int(math.floor(out[name][0])), int(math.floor(out[name][1])))
+        return RandomizationConfig(**out, chance=self.chance)
 
 
 CAMERA_KEYS = ("camera_height_m", "camera_forward_m", "camera_pitch_deg", "camera_yaw_deg", "camera_roll_deg", "hfov_scale")

@@ -16,9 +16,10 @@ import numpy as np
 
 from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels, wheels_to_twist
 from sim.camera import NUM_CLASSES, CameraRig, palette
-from sim.config import RewardConfig, SimConfig, TrackConfig
+from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
 from sim.randomization import Conditions, ImageEffects, draw, exposed, moved_camera
+from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
 
@@ -30,19 +31,7 @@ class StepResult:
     reward: np.ndarray  # (N,) float64
     progress_delta: np.ndarray  # (N,) metres along the centre line this step, signed
     paper_reward: np.ndarray  # (N,) the reward without the progress payment: the paper's score
-
-
-def is_far(ranges: np.ndarray, config: RewardConfig) -> np.ndarray:
-    """Every beam reads at least far_distance_m; judged on float32 readings, as sent on the wire."""
-    return (np.asarray(ranges, dtype=np.float32) >= np.float32(config.far_distance_m)).all(axis=-1)
-
-
-def rewards(config: RewardConfig, far, backward, collided, progress_delta) -> tuple[np.ndarray, np.ndarray]:
-    """(reward, paper reward): the paper's terms added, -20 alone on collision, plus the progress payment."""
-    paper = np.where(far, config.far, config.otherwise) + np.where(backward, config.backward, 0.0)
-    paper = np.where(collided, config.collision, paper)
-    reward = np.where(collided, paper, paper + config.progress_per_m * np.asarray(progress_delta))
-    return reward, paper
+    backward: np.ndarray  # (N,) bool: the command drove backward (sim.reward.is_backward)
 
 
 def varying_roads(track: TrackConfig) -> bool:
@@ -218,7 +207,7 @@ class Simulation:
         v, w = np.array(v, dtype=np.float64), np.array(w, dtype=np.float64)
         if not (np.isfinite(v).all() and np.isfinite(w).all()):
             raise ValueError(f"a twist must be finite, got linear {v.tolist()}, angular {w.tolist()}")
-        backward = v < 0
+        backward = is_backward(v)
         if self._commands.shape[1] > 1:  # action delay: robot i executes the command of delay_i periods ago
             self._commands = np.roll(self._commands, 1, axis=1)
             self._commands[:, 0, 0], self._commands[:, 0, 1] = v, w
@@ -252,7 +241,7 @@ class Simulation:
         self.episode_steps += 1
         far = is_far(self.ranges, cfg.reward)
         reward, paper = rewards(cfg.reward, far, backward, collided, delta)
-        return StepResult(collided, far, reward, delta, paper)
+        return StepResult(collided, far, reward, delta, paper, backward)
 
     def snapshot(self) -> dict:
         """Everything that, with the robots' poses, decides what happens next (for checkpoints)."""
@@ -334,6 +323,7 @@ class Simulation:
                 far=bool(result.far[i]),
                 progress_delta=float(result.progress_delta[i]),
                 paper_reward=float(result.paper_reward[i]),
+                backward=bool(result.backward[i]),
             )
         return info
 

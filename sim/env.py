@@ -12,6 +12,7 @@ from robot_bridge.tomlconfig import replace
 from sim.config import SimConfig
 from sim.core import Simulation
 from sim.render import base_map, draw_robot
+from sim.track import track_overrides
 
 
 def observation_space(config: SimConfig) -> spaces.Dict:
@@ -30,20 +31,6 @@ def checked_action(space: spaces.Discrete, action) -> int:
     if not (type(action) is int and 0 <= action < space.n or space.contains(action)):
         raise ValueError(f"action must be 0, 1, 2 or 3, got {action!r}")
     return int(action)
-
-
-def track_overrides(track: str) -> dict[str, Any]:
-    """The [sim.track] keys a track's name sets: "figure8", "oval", "random" (a new random road
-    every episode) or "random:SEED" (that one road)."""
-    name, _, seed = track.partition(":")
-    if not seed:
-        return {"name": name, "seed": -1} if name == "random" else {"name": name}
-    try:
-        return {"name": name, "seed": int(seed)}
-    except ValueError:
-        from robot_bridge.tomlconfig import ConfigError
-
-        raise ConfigError(f"track: {track!r}: a random road's seed is a whole number, e.g. random:7") from None
 
 
 def resolve_config(config: SimConfig | None, track: str | None) -> SimConfig:

@@ -8,6 +8,8 @@ A robot's episodes draw their conditions from a generator of their own, seeded w
 episode's seed: the conditions of a seeded run's n-th episode are fixed, however long the
 episodes before it lasted, so an evaluation scores the same set of conditions every time.
 ``scale`` (0..1) narrows every range towards its identity, for curricula that widen them.
+With ``chance`` below 1, each parameter is drawn in only that share of episodes and left at
+its identity in the others, so that an episode changes a few things rather than all at once.
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ def draw(config: RandomizationConfig, rng: np.random.Generator, num_classes: int
         return rng.uniform(low, high, size)
 
     shift = uniform("colour_shift")
-    return Conditions(
+    conditions = Conditions(
         brightness=float(uniform("brightness")),
         contrast=float(uniform("contrast")),
         gamma=float(uniform("gamma")),
@@ -82,6 +84,24 @@ def draw(config: RandomizationConfig, rng: np.random.Generator, num_classes: int
         range_noise_m=float(uniform("range_noise_m")),
         range_dropout=float(uniform("range_dropout")),
     )
+    if config.chance < 1.0:
+        _leave_some_at_identity(conditions, config.chance, rng)
+    return conditions
+
+
+def _leave_some_at_identity(conditions: Conditions, chance: float, rng: np.random.Generator) -> None:
+    """Each parameter keeps its draw with probability ``chance``; the others go back to the identity."""
+    identity = Conditions()
+    for name, kept in zip(RandomizationConfig.LIMITS, rng.random(len(RandomizationConfig.LIMITS)) < chance):
+        if kept:
+            continue
+        if name in CAMERA_KEYS:
+            if conditions.camera_offsets:
+                conditions.camera_offsets[name] = 1.0 if name == "hfov_scale" else 0.0
+        elif name == "colour_shift":
+            conditions.colour_shift = np.zeros_like(conditions.colour_shift)
+        else:
+            setattr(conditions, name, getattr(identity, name))
 
 
 def moved_camera(camera: CameraConfig, conditions: Conditions) -> CameraConfig:

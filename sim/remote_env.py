@@ -22,7 +22,7 @@ from robot_bridge.errors import UserError
 from robot_bridge.node import Counters, Inbox, Publishers, decode_incoming
 from robot_bridge.session import SessionOptions, open_session
 from sim.config import SimConfig
-from sim.core import is_far, rewards
+from sim.reward import is_backward, is_far, rewards
 from sim.env import checked_action, observation_space
 
 REPLY_TOPICS = {protocol.IMAGE: "camera", protocol.LASER_SCAN: "scan", protocol.BOOL: "collision", protocol.ODOMETRY: "odom", protocol.FLOAT64: "progress"}
@@ -124,11 +124,12 @@ class ZenohRoadEnv(gym.Env):
         delta = messages["progress"].value
         observation = self._observation(messages)
         far = bool(is_far(observation["range"], self.config.reward))
-        reward, paper = rewards(self.config.reward, far, linear < 0, collided, delta)
+        backward = bool(is_backward(linear))
+        reward, paper = rewards(self.config.reward, far, backward, collided, delta)
         self._progress += delta
         self._steps += 1
         truncated = self._steps >= self.config.max_episode_steps and not collided
-        info = self._info(messages, {"collision": collided, "far": far, "progress_delta": delta, "paper_reward": float(paper)})
+        info = self._info(messages, {"collision": collided, "far": far, "progress_delta": delta, "paper_reward": float(paper), "backward": backward})
         info["progress"] = self._progress
         return observation, float(reward), collided, truncated, info
 

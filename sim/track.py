@@ -11,15 +11,17 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import cv2
 
 cv2.setNumThreads(1)  # the maps are small: threads cost more than they save
 import numpy as np
-import shapely
-from shapely.geometry import LineString, Polygon
 
 from sim.config import TrackConfig
+
+if TYPE_CHECKING:
+    from shapely.geometry import Polygon
 
 WALL, FLOOR, LINE = 0, 1, 2
 SAMPLE_SPACING_M = 0.01
@@ -133,6 +135,21 @@ def _valid_road(points: np.ndarray, width: float, crossing: bool) -> bool:
 
 
 TRACKS: dict[str, Callable[[], np.ndarray]] = {"figure8": figure8, "oval": oval}
+
+
+def track_overrides(track: str) -> dict:
+    """The [sim.track] keys a track's name sets: "figure8", "oval", "random" (a new random road
+    every episode) or "random:SEED" (that one road)."""
+    name, _, seed = track.partition(":")
+    if not seed:
+        return {"name": name, "seed": -1} if name == "random" else {"name": name}
+    try:
+        return {"name": name, "seed": int(seed)}
+    except ValueError:
+        from robot_bridge.tomlconfig import ConfigError
+
+        raise ConfigError(f"track: {track!r}: a random road's seed is a whole number, e.g. random:7") from None
+
 RANDOM = "random"  # a seeded random road (TrackConfig.seed), or a new one every episode
 
 
@@ -242,9 +259,9 @@ def _fill(image: np.ndarray, ring: np.ndarray, value: int, res: float) -> None:
     cv2.fillPoly(image, [pts], value, lineType=cv2.LINE_8, shift=shift)
 
 
-@lru_cache(maxsize=72)  # the tracks of a run and, for random roads, its pool of them
-def build_track(config: TrackConfig) -> Track:
-    """Geometry (shapely) and raster maps (OpenCV) for ``config``; cached, tracks are immutable."""
+@lru_cache(maxsize=72)
+def centre_line(config: TrackConfig) -> np.ndarray:
+    """The track's closed centre line, (M, 2) points SAMPLE_SPACING_M apart (numpy alone)."""
     if config.name == RANDOM:
         if config.seed < 0:
             from robot_bridge.tomlconfig import ConfigError
@@ -254,8 +271,29 @@ def build_track(config: TrackConfig) -> Track:
     else:
         shape = TRACKS[config.name]()
     centerline = _resample(_centred(shape, config.arena_m))
+    centerline.setflags(write=False)
+    return centerline
+
+
+def _arc_lengths(centerline: np.ndarray) -> np.ndarray:
     closed = np.vstack([centerline, centerline[:1]])
-    arc_length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+
+
+def track_length(config: TrackConfig) -> float:
+    """Metres once round the centre line, without building the track's geometry and maps."""
+    return float(_arc_lengths(centre_line(config))[-1])
+
+
+@lru_cache(maxsize=72)  # the tracks of a run and, for random roads, its pool of them
+def build_track(config: TrackConfig) -> Track:
+    """Geometry (shapely) and raster maps (OpenCV) for ``config``; cached, tracks are immutable."""
+    import shapely
+    from shapely.geometry import LineString, Polygon
+
+    centerline = centre_line(config)
+    closed = np.vstack([centerline, centerline[:1]])
+    arc_length = _arc_lengths(centerline)
     length = float(arc_length[-1])
     arc_length = arc_length[:-1]
     ahead = np.roll(centerline, -1, axis=0) - np.roll(centerline, 1, axis=0)

@@ -86,6 +86,39 @@ def test_replay_stacks_never_cross_a_restart():
     assert len(buffer) == 4
 
 
+def test_replay_n_step_returns_stop_at_episode_ends_and_the_newest_frame():
+    buffer = ReplayBuffer(capacity=64, num_streams=1, frame_shape=(2, 2), frame_stack=1, seed=0)
+    buffer.start(_frame(1))
+    # Episode A: frames 1-4, rewards 1, 2, 4; terminated into frame 4. Episode B: frames 10-13,
+    # rewards 8, 16, truncated into frame 12; episode C: frame 13, reward 32 into the newest frame 14.
+    for frame, reward, terminated, done in ((2, 1, False, False), (3, 2, False, False), (4, 4, True, True),
+                                            (11, 8, False, False), (12, 16, False, True), (14, 32, False, False)):  # fmt: skip
+        buffer.add(np.array([0]), np.array([reward]), np.array([terminated]), _frame(frame), np.array([done]), _frame(10 if frame == 4 else 13))
+    seen = {}
+    for _ in range(50):
+        batch = buffer.sample(8, n_step=3, gamma=0.5)
+        for obs, reward, nxt, term, steps in zip(batch.observations[:, 0, 0, 0], batch.rewards, batch.next_observations[:, 0, 0, 0],
+                                                 batch.terminals, batch.steps):  # fmt: skip
+            seen[int(obs)] = (float(reward), int(nxt), float(term), float(steps))
+    assert seen == {
+        1: (1 + 0.5 * 2 + 0.25 * 4, 4, 1.0, 3.0),
+        2: (2 + 0.5 * 4, 4, 1.0, 2.0),  # the terminal step ends the sum
+        3: (4.0, 4, 1.0, 1.0),
+        10: (8 + 0.5 * 16, 12, 0.0, 2.0),  # truncated: bootstrap from the last frame, two steps on
+        11: (16.0, 12, 0.0, 1.0),
+        13: (32.0, 14, 0.0, 1.0),  # the newest frame has no action yet
+    }
+    one_step = buffer.sample(8)
+    assert one_step.steps is None
+
+
+def test_td_targets_discount_by_the_steps_of_an_n_step_return():
+    rewards, terminals = torch.tensor([1.0, 1.0]), torch.tensor([0.0, 0.0])
+    next_target = torch.tensor([[2.0, 4.0], [2.0, 4.0]])
+    y = td_targets(rewards, terminals, next_target, gamma=0.5, steps=torch.tensor([1.0, 3.0]))
+    assert y.tolist() == [1.0 + 0.5 * 4, 1.0 + 0.125 * 4]
+
+
 def test_replay_wraps_around_without_mixing_old_frames():
     buffer = ReplayBuffer(capacity=20, num_streams=2, frame_shape=(2, 2), frame_stack=4, seed=1)
     buffer.start(np.concatenate([_frame(0), _frame(100)]))
@@ -375,3 +408,19 @@ def test_asking_for_cuda_without_a_gpu_is_a_user_error():
     with pytest.raises(UserError, match="torch sees no CUDA GPU"):
         resolve_device("cuda")
     assert resolve_device("auto") == torch.device("cpu")
+
+
+def test_random_shift_moves_each_stack_as_a_whole_and_repeats_its_edges():
+    from agent.dqn import random_shift
+
+    torch.manual_seed(0)
+    frames = torch.arange(64 * 2 * 6 * 7, dtype=torch.int64).reshape(64, 2, 6, 7).to(torch.uint8).contiguous(memory_format=torch.channels_last)
+    shifted = random_shift(frames, 2)
+    assert shifted.shape == frames.shape and shifted.dtype == torch.uint8
+    seen = set()
+    for original, moved in zip(frames, shifted):
+        found = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+                 if torch.equal(moved, original[:, (torch.arange(6) + dy).clamp(0, 5)][:, :, (torch.arange(7) + dx).clamp(0, 6)])]  # fmt: skip
+        assert found, "not a shift of its own stack"
+        seen.update(found)
+    assert len(seen) > 10  # the shifts vary over the batch

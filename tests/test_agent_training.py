@@ -59,6 +59,18 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
     assert [r["score"] for r in _rows(tmp_path / "a")] == [r["score"] for r in _rows(tmp_path / "b")]
 
 
+def test_n_step_returns_and_a_rule_watching_progress_train_end_to_end(tmp_path):
+    overrides = {**TINY, "dqn": {**TINY["dqn"], "n_step": 3, "best_target": {"metric": "progress_m"}}, "evaluation": {**TINY["evaluation"], "episode_steps": 20}}
+    result = train(preset("fast", overrides), tmp_path / "run", device="cpu", show_progress=False)
+    rows = _rows(tmp_path / "run")
+    progress = [float(r["progress_m"]) for r in rows]
+    best_scores = [float(r["best_score"]) for r in rows]
+    assert best_scores == pytest.approx([max(progress[: i + 1]) for i in range(len(rows))], abs=1e-4)  # the rule's best is in metres
+    assert result.best_score == pytest.approx(max(progress), abs=1e-4)
+    best = checkpoint.load(tmp_path / "run" / "best.pt")
+    assert best["step"] == int(rows[progress.index(max(progress))]["env_steps"])
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 def test_a_run_trained_on_cuda_resumes_there_and_its_networks_evaluate_on_the_cpu(tmp_path):
     config = preset("fast", TINY)

@@ -33,6 +33,10 @@ def test_a_base_install_has_no_torch_and_runs_the_robot_side(base_install):
     assert missing.stdout.strip() == "[]"
     for command in ("run", "score", "record", "replay", "bench-runtime", "calibrate-camera"):
         assert _run(base_install, command, "--help").returncode == 0, command
+    # What scoring a robot from the wire needs, the reward and the track's length, without the sim extra:
+    code = "import sim.reward; from sim.track import track_length; from sim.config import TrackConfig; print(round(track_length(TrackConfig()), 3))"
+    scored = subprocess.run([str(python), "-c", code], capture_output=True, text=True)
+    assert scored.returncode == 0 and float(scored.stdout) > 5.0, scored.stderr
     replay = _run(base_install, "replay", "missing.mcap")
     assert replay.returncode == 2 and "no such recording" in replay.stderr and "Traceback" not in replay.stderr
 

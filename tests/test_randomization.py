@@ -149,6 +149,7 @@ def test_roll_tilts_the_line():
         ({"action_delay_steps": [0, 1.5]}, r"randomization.action_delay_steps\[1\]: expected an integer"),
         ({"camera_yaw_deg": [-5.0]}, r"randomization.camera_yaw_deg: expected 2 values"),
         ({"wheel_gains": [1.0, 1.0]}, r"randomization.wheel_gains: unknown key"),
+        ({"chance": 1.5}, r"randomization.chance: must be in \[0, 1\], got 1.5"),
     ],
 )
 def test_bad_ranges_are_refused_with_a_message_naming_the_key(data, message):
@@ -165,6 +166,23 @@ def test_narrowed_ranges_shrink_towards_the_identity():
     assert half.brightness == pytest.approx((0.75, 2.0)) and half.camera_yaw_deg == pytest.approx((-3.0, 3.0))
     assert wide.narrowed(1.0) is wide
     assert math.isclose(half.hfov_scale[0], 0.9)
+
+
+def test_chance_leaves_each_parameter_at_its_identity_in_the_other_episodes():
+    from sim.randomization import Conditions, draw
+
+    some = from_dict(RandomizationConfig, {"brightness": [1.5, 2.0], "camera_yaw_deg": [2.0, 4.0], "colour_shift": [10.0, 20.0], "chance": 0.25})
+    rng = np.random.default_rng(0)
+    draws = [draw(some, rng, 7) for _ in range(2000)]
+    bright = np.array([d.brightness != 1.0 for d in draws])
+    yawed = np.array([d.camera_offsets["camera_yaw_deg"] != 0.0 for d in draws])
+    shifted = np.array([bool((d.colour_shift != 0).any()) for d in draws])
+    for changed in (bright, yawed, shifted):
+        assert 0.21 < changed.mean() < 0.29
+    assert abs(np.corrcoef(bright, yawed)[0, 1]) < 0.1  # each parameter on its own
+    assert all(d.brightness >= 1.5 for d in np.array(draws)[bright]) and all(d.contrast == Conditions().contrast for d in draws)
+    assert some.narrowed(0.5).chance == 0.25
+    assert not from_dict(RandomizationConfig, {"brightness": [1.5, 2.0], "chance": 0.0}).enabled
 
 
 def _chessboard_views(intrinsics, count=12, board=(9, 6), square_m=0.025, seed=0):

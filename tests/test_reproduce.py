@@ -51,7 +51,7 @@ def test_smoke_reproduction_plots_and_resume(tmp_path):
     table = summary(load_runs(out), max_score=600.0)
     assert [row["method"] for row in table] == ["best-target", "original"] and all(row["seeds"] == 5 for row in table)
     assert all(math.isfinite(row["last5_progress_m"]) and 0 <= row["last5_backward"] <= 1 for row in table)
-    assert "m along the road" in output
+    assert "along the road: final" in output and "best-target - original, 5 paired seeds: last-5 metres" in output
 
 
 def test_a_partial_run_is_resumed(tmp_path):
@@ -83,3 +83,45 @@ def test_stopping_the_comparison_stops_each_run_with_a_checkpoint(tmp_path, monk
     saved = checkpoint.load(run.folder / "checkpoint.pt")["step"]
     progress = progress_of(run)
     assert 0 < saved < 100_000 and (progress["step"], progress["done"]) == (saved, False)
+
+
+def test_any_preset_and_the_progress_watching_method(tmp_path):
+    import json
+
+    from agent.reproduce import reproduce
+
+    out = tmp_path / "fast"
+    runs = reproduce("smoke", 2, out, seeds=(0,), show_progress=False, preset_name="fast", methods=("original", "best-target-progress"))
+    configs = {run.method: json.loads((run.folder / "config.json").read_text()) for run in runs}
+    assert {c["preset"] for c in configs.values()} == {"fast"} and configs["original"]["num_envs"] == 8
+    assert configs["original"]["dqn"]["method"] == "original"
+    watched = configs["best-target-progress"]["dqn"]
+    assert watched["method"] == "best-target" and watched["best_target"]["metric"] == "progress_m"
+    assert set(load_runs(out)) == {"original", "best-target-progress"}
+    with pytest.raises(Exception, match="holds runs of the fast preset: --preset fast continues them"):
+        reproduce("smoke", 1, out, seeds=(0,), show_progress=False)
+    with pytest.raises(Exception, match="--methods must name some of"):
+        reproduce("smoke", 1, tmp_path / "other", methods=("best-ever",))
+
+
+def _rows(progress):
+    return [{"paper_score": "100", "score": str(100 + p), "progress_m": str(p), "far_fraction": "0.95", "collisions_per_1000": "0",
+             "backward_fraction": "0"} for p in progress]  # fmt: skip
+
+
+def test_paired_difference_and_the_table_on_hand_made_runs():
+    from agent.plots import paired_difference
+
+    runs = {
+        "original": {0: _rows([10, 60, 200, 5, 5, 5, 5]), 1: _rows([10, 60, 200, 210, 220, 230, 240])},
+        "best-target-progress": {0: _rows([10, 60, 200, 5, 150, 180, 190]), 1: _rows([10, 60, 200, 210, 220, 230, 240]), 2: _rows([1])},
+    }
+    pair = paired_difference(runs, "best-target-progress", "original", metric="progress_m", ratio=0.3)
+    assert pair["seeds"] == [0, 1]  # seed 2 has no partner
+    progress = pair["last5_progress_m"]
+    assert progress["per_seed"] == [pytest.approx((200 + 5 + 150 + 180 + 190) / 5 - (200 + 5 * 4) / 5), 0.0]
+    assert progress["ci95"][0] <= progress["mean"] <= progress["ci95"][1] and progress["ci95"] == [0.0, progress["per_seed"][0]]
+    assert pair["collapses"]["per_seed"] == [1.0 - 4.0, 0.0]  # the original seed 0 stays collapsed for 4 evaluations
+    table = {row["method"]: row for row in summary(runs, max_score=50000.0, metric="progress_m")}
+    assert table["original"]["collapses"] == 4 and table["original"]["first_at_bar"] == "2.0 (2/2 seeds)"
+    assert table["original"]["best_progress_m"] == 240 / 2 + 200 / 2 and table["original"]["final_progress_m"] == (5 + 240) / 2

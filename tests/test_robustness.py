@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from agent import robustness
-from agent.evaluation import EvalMetrics
+from agent.evaluation import EvalMetrics, drives
 from test_runtime import MODEL
 
 
@@ -14,10 +14,12 @@ def _metrics(progress_m=100.0, far_fraction=0.95, collisions_per_1000=0.0) -> Ev
 
 
 def test_the_bar_needs_progress_far_steps_and_few_collisions():
-    assert robustness.drives(_metrics())
-    assert not robustness.drives(_metrics(progress_m=49.0))
-    assert not robustness.drives(_metrics(far_fraction=0.89))
-    assert not robustness.drives(_metrics(collisions_per_1000=2.5))
+    assert drives(_metrics())
+    assert not drives(_metrics(progress_m=49.0))
+    assert not drives(_metrics(far_fraction=0.89))
+    assert not drives(_metrics(collisions_per_1000=2.5))
+    row = {key: str(value) for key, value in _metrics().as_dict().items()}  # a row of evals.csv
+    assert drives(row) and not drives({**row, "far_fraction": "0.8"})
 
 
 def test_the_standard_suite_has_at_least_25_named_conditions_in_every_group_that_build():

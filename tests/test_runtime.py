@@ -66,18 +66,19 @@ def test_dependency_rule(tmp_path):
     assert runtime.returncode == 0, runtime.stderr
 
 
-def test_shipped_model_describes_itself():
+@pytest.mark.parametrize("name, preset", [("fast.onnx", "fast"), ("robust.onnx", "robust")])
+def test_shipped_model_describes_itself(name, preset):
     import onnx
 
     from robot_bridge.modelspec import ModelSpec
 
-    model = onnx.load(str(MODEL))
+    model = onnx.load(str(MODEL.parent / name))
     onnx.checker.check_model(model)
     spec = ModelSpec.from_metadata({p.key: p.value for p in model.metadata_props})
     assert spec.image_shape == [30, 50, 3] and spec.frame_stack == 4 and spec.frame_shape == [30, 50]
     assert [a["name"] for a in spec.actions] == ["forward", "turn_right", "turn_left", "backward"]
     assert spec.actions[0]["linear"] == pytest.approx(0.25) and spec.actions[1]["angular"] == pytest.approx(-1.152, abs=1e-3)
-    assert spec.period_s == 0.2 and spec.preset == "fast" and spec.equalize is False  # exported before the key existed
+    assert spec.period_s == 0.2 and spec.preset == preset and spec.equalize is False
     graph_input = model.graph.input[0].type.tensor_type
     assert graph_input.elem_type == onnx.TensorProto.UINT8 and graph_input.shape.dim[0].dim_param  # dynamic batch
     assert not any(node.metadata_props for node in model.graph.node)  # no exporter stack traces, no paths
