@@ -127,7 +127,8 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
         method_files[method] = out / method / "config.toml"
         method_files[method].parent.mkdir(parents=True, exist_ok=True)
         method_files[method].write_text(_toml(merge(BUDGETS[budget], METHODS[method])))
-    pending = [r for r in runs if not progress_of(r).get("done")]
+    # seed by seed, so that a comparison stopped part way has whole pairs of runs to compare
+    pending = sorted((r for r in runs if not progress_of(r).get("done")), key=lambda r: (r.seed, methods.index(r.method)))
     skipped = len(runs) - len(pending)
     threads = max(1, (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) // jobs)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "DQNBOT_TORCH_THREADS": str(threads)}
