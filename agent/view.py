@@ -27,6 +27,7 @@ import numpy as np
 
 from agent.preprocess import to_gray
 from robot_bridge import protocol
+from robot_bridge.errors import UserError
 from robot_bridge.node import Counters, Inbox, decode_incoming
 from robot_bridge.protocol import Keys
 
@@ -113,7 +114,10 @@ class LiveView:
 
         self.keys = keys
         self.track = track
-        self.server = foxglove.start_server(name=f"dqnbot {keys.namespace}", host=host, port=port)
+        try:
+            self.server = foxglove.start_server(name=f"dqnbot {keys.namespace}", host=host, port=port)
+        except RuntimeError as error:  # the port taken, an address not on this machine
+            raise UserError(f"cannot serve Foxglove on {host}:{port} ({error}): choose another --port or --host") from None
         self.camera = RawImageChannel("/camera/image_raw")
         self.policy_view = RawImageChannel("/policy/view")
         self.scan = LaserScanChannel("/scan")

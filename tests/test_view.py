@@ -147,3 +147,15 @@ def test_the_layout_in_docs_is_the_one_the_code_describes():
     text = json.dumps(committed)
     for topic in ("/policy/view", "/camera/image_raw", "/scene", "/scan", "/policy/decision.q_values[0]", "/cmd_vel.linear"):
         assert topic in text
+
+
+def test_a_port_in_use_is_one_line_naming_it(endpoint):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        process = dqnbot_process("view", "--listen", endpoint, "--port", str(port))
+        output, _ = process.communicate(timeout=60)
+    assert process.returncode == 2 and f"cannot serve Foxglove on 127.0.0.1:{port}" in output and "Traceback" not in output, output
