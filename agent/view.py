@@ -113,7 +113,7 @@ class LiveView:
         from foxglove.channels import FrameTransformChannel, LaserScanChannel, RawImageChannel, SceneUpdateChannel
 
         self.keys = keys
-        self.track = track
+        self.track_lines = track_lines(track) if track is not None else None  # static: built once, sent with every scene
         try:
             self.server = foxglove.start_server(name=f"dqnbot {keys.namespace}", host=host, port=port)
         except RuntimeError as error:  # the port taken, an address not on this machine
@@ -197,8 +197,8 @@ class LiveView:
 
         self._scene_at = time.monotonic()
         entities = []
-        if self.track is not None:
-            entities.append(SceneEntity(frame_id="odom", id="track", lines=track_lines(self.track)))
+        if self.track_lines is not None:
+            entities.append(SceneEntity(frame_id="odom", id="track", lines=self.track_lines))
         if len(self.path) >= 2:
             path = LinePrimitive(thickness=0.015, color=Color(r=1.0, g=0.4, b=0.1, a=1.0), points=[Point3(x=x, y=y, z=0.01) for x, y in self.path])
             entities.append(SceneEntity(frame_id="odom", id="path", lines=[path]))
