@@ -1,11 +1,11 @@
 # make demo: set up .venv and run the main job end to end on the built-in defaults.
-# make test: set up .venv if needed and run the whole test suite.
+# make test: set up .venv if needed and run the whole test suite (make test-fast: the quick tier).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test bench pi-check clean
+.PHONY: demo test test-fast bench pi-check clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
+
 bench: $(STAMP)
 	$(BIN)/python bench/sim_throughput.py
 	$(BIN)/python bench/learner_throughput.py
@@ -27,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/learning_curve.py
 	$(BIN)/python bench/cpu_wakeup.py
 	$(BIN)/python bench/inbox_handover.py
+	$(BIN)/python bench/engines.py
 
 # The robot's install on arm64 Debian bookworm under qemu (root; builds its root once, then reuses it).
 pi-check: $(STAMP)

@@ -102,33 +102,24 @@ def _sim_config(args: argparse.Namespace):
 
 
 def cmd_sim_view(args: argparse.Namespace) -> None:
-    import numpy as np
-
     from sim import RoadEnv
-    from sim.render import base_map, draw_robot, save_png, with_camera_view
+    from sim.render import save_png, with_camera_view
     from sim.scripted import CentreKeeper
 
-    env = RoadEnv(_sim_config(args))
+    env = RoadEnv(_sim_config(args), render_mode="rgb_array")
     observation, _ = env.reset(seed=args.seed)
+    steps = 0
     if args.pose is not None:
-        observation = _place(env, args.pose)
-    policy = CentreKeeper()
-    trail = [env.sim.poses()[0].copy()]
-    for _ in range(args.steps if args.pose is None else 0):
-        observation, _, terminated, truncated, _ = env.step(policy(observation))
-        trail.append(env.sim.poses()[0].copy())
-        if terminated or truncated:
-            break
-    world = draw_robot(
-        base_map(env.sim.track),
-        env.sim.track,
-        env.sim.poses()[0],
-        env.config.robot.body_radius_m,
-        env.sim.range_angles,
-        observation["range"],
-        env.config.ranges.max_m,
-        np.array(trail),
-    )
+        try:
+            observation = env.place(*args.pose)
+        except ValueError as error:
+            raise UserError(f"--pose: {error}") from None
+    else:  # the scripted driver, until the episode ends
+        policy, done = CentreKeeper(), False
+        while steps < args.steps and not done:
+            observation, _, terminated, truncated, _ = env.step(policy(observation))
+            steps, done = steps + 1, terminated or truncated
+    world = env.render()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.compare:
@@ -145,20 +136,7 @@ def cmd_sim_view(args: argparse.Namespace) -> None:
         print(f"wrote {out}: the map, then {args.compare} shrunk to {w}x{h} beside the simulated view from the same pose")
         return
     save_png(out, with_camera_view(world, observation["camera"]))
-    print(f"wrote {out}: the {env.config.track.name} map after {len(trail) - 1} steps, and the camera view")
-
-
-def _place(env, pose: tuple[float, float, float]) -> dict:
-    """Put the env's robot at (x m, y m, heading deg); the camera and ranges from there."""
-    import math
-
-    x, y, heading = pose
-    if env.sim.track.clearance(x, y) < env.config.robot.body_radius_m:
-        raise UserError(f"--pose {x},{y}: the robot does not fit on the road there (the arena is {env.config.track.arena_m} m square)")
-    env.sim.physics.place(0, x, y, math.radians(heading))
-    env.sim.poses()[0] = (x, y, math.radians(heading))
-    env.sim.ranges[0] = env.sim.range_sensors.read(env.sim.poses()[:1])[0]
-    return env.unwrapped._observation()
+    print(f"wrote {out}: the {env.config.track.name} map after {steps} steps, and the camera view")
 
 
 def _pose(text: str) -> tuple[float, float, float]:
@@ -224,9 +202,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
         env = RoadEnv(_sim_config(args))
         label = args.target
     else:
-        from agent.checkpoint import load_policy
+        from agent.policy import TorchPolicy
 
-        policy, env, label, run_seed = load_policy(args.target, device=args.device, epsilon=args.epsilon)
+        policy = TorchPolicy.load(args.target, device=args.device, epsilon=args.epsilon)
+        env, label, run_seed = RoadEnv(policy.config.sim), policy.label, policy.config.evaluation.seed
     seed = run_seed if args.seed is None else args.seed
     with progress_bar(total=args.steps, desc=f"evaluating {label}", unit="step", leave=False, disable=not sys.stderr.isatty()) as bar:
         metrics = evaluate(env, policy, args.steps, seed=seed, progress=lambda _: bar.update())
@@ -234,19 +213,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
 
 
 def _train_config(args: argparse.Namespace):
-    import tomllib
-
     from agent.config import preset
-    from robot_bridge.tomlconfig import ConfigError
+    from robot_bridge.tomlconfig import read_toml
 
-    overrides: dict = {}
-    if args.config:
-        try:
-            overrides = tomllib.loads(Path(args.config).read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{args.config}: no such config file") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"{args.config}: not valid TOML ({error})") from None
+    overrides = read_toml(args.config) if args.config else {}
     for key, value in (("seed", args.seed), ("total_steps", args.steps), ("max_minutes", args.minutes), ("num_envs", args.envs)):
         if value is not None:
             overrides[key] = value
@@ -310,15 +280,11 @@ def cmd_sim(args: argparse.Namespace) -> None:
     config = _sim_config(args)
     options.check_camera_images(config.image_shape)
     stop = _stop_on_signals()
-    with open_session(options) as session:
-        node = SimNode(session, options.keys, config, lockstep=not args.realtime, seed=args.seed,
-                       speedup=args.speedup, status_every_s=args.status_every)  # fmt: skip
+    with open_session(options) as session, SimNode(session, options.keys, config, lockstep=not args.realtime, seed=args.seed,
+                                                   speedup=args.speedup, status_every_s=args.status_every) as node:  # fmt: skip
         mode = "real-time" if args.realtime else "lockstep"
         print(f"dqnbot sim: {mode} on {', '.join(options.listen + options.connect) or 'default endpoints'}, namespace {options.namespace}", file=sys.stderr, flush=True)
-        try:
-            node.run(max_steps=args.max_steps, should_stop=stop.is_set)
-        finally:
-            node.close()
+        node.run(max_steps=args.max_steps, should_stop=stop.is_set)
 
 
 def _stop_on_signals():
@@ -394,13 +360,9 @@ def cmd_run(args: argparse.Namespace) -> None:
     policy = OnnxPolicy(args.model, threads=args.threads)
     options = SessionOptions.from_args(args)
     stop = _stop_on_signals()
-    with open_session(options) as session:
-        runtime = Runtime(session, options.keys, policy, status_every_s=args.status_every)
+    with open_session(options) as session, Runtime(session, options.keys, policy, status_every_s=args.status_every) as runtime:
         print(f"dqnbot run: {args.model} driving {options.namespace} every {1000 * policy.spec.period_s:.0f} ms", file=sys.stderr, flush=True)
-        try:
-            stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set)
-        finally:
-            runtime.close()
+        stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set)
     over = f" over the last {len(stats.latencies_ms):,}" if len(stats.latencies_ms) < stats.decisions else ""
     print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}{over}, robot stopped")
 
@@ -417,15 +379,12 @@ def cmd_view(args: argparse.Namespace) -> None:
             from sim.track import build_track
 
             track = build_track(_sim_config(args).track)  # a simulator's road (or the one named) is drawn in the 3D panel
-        view = LiveView(session, options.keys, host=args.host, port=args.port, track=track)
-        drawn = f", {track.config.name} track drawn" if track is not None else ""
-        print(f"dqnbot view: {options.namespace} on ws://{args.host}:{view.port}{drawn}; in Foxglove: Open connection, "
-              f"Foxglove WebSocket, that address; layout: docs/foxglove-layout.json", file=sys.stderr, flush=True)  # fmt: skip
-        try:
+        with LiveView(session, options.keys, host=args.host, port=args.port, track=track) as view:
+            drawn = f", {track.config.name} track drawn" if track is not None else ""
+            print(f"dqnbot view: {options.namespace} on ws://{args.host}:{view.port}{drawn}; in Foxglove: Open connection, "
+                  f"Foxglove WebSocket, that address; layout: docs/foxglove-layout.json", file=sys.stderr, flush=True)  # fmt: skip
             while not stop.is_set():
                 view.step(0.05)
-        finally:
-            view.close()
     print(f"dqnbot view: forwarded {view.forwarded} messages")
 
 
@@ -471,12 +430,8 @@ def cmd_score(args: argparse.Namespace) -> None:
 
     config = _sim_config(args)
     options = SessionOptions.from_args(args)
-    with open_session(options) as session:
-        scorer = WireScorer(session, options.keys, config.reward, track_length(config.track))
-        try:
-            result = scorer.run(args.steps, timeout_s=args.timeout)
-        finally:
-            scorer.close()
+    with open_session(options) as session, WireScorer(session, options.keys, config.reward, track_length(config.track)) as scorer:
+        result = scorer.run(args.steps, timeout_s=args.timeout)
     if args.path_png:
         from agent.plots import draw_path
         from sim.render import base_map, save_png
@@ -511,13 +466,9 @@ def cmd_bridge(args: argparse.Namespace) -> None:
     stop = _stop_on_signals()
     hardware = hardware_factory(config)
     try:
-        with open_session(options) as session:
-            bridge = Bridge(session, options.keys, config, hardware, status_every_s=args.status_every)
+        with open_session(options) as session, Bridge(session, options.keys, config, hardware, status_every_s=args.status_every) as bridge:
             print(f"dqnbot bridge: {options.namespace} every {1000 * config.period_s:.0f} ms", file=sys.stderr, flush=True)
-            try:
-                bridge.run(max_steps=args.max_steps, should_stop=stop.is_set)
-            finally:
-                bridge.close()
+            bridge.run(max_steps=args.max_steps, should_stop=stop.is_set)
     finally:
         hardware.close()
 
@@ -525,13 +476,27 @@ def cmd_bridge(args: argparse.Namespace) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from agent.reproduce import reproduce
 
-    stop = _stop_on_signals()
+    options = _ray_options(args)
+    stop = _stop_for_engine(args.engine)
     runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet, should_stop=stop.is_set,
-                     preset_name=args.preset, methods=tuple(args.methods))  # fmt: skip
+                     preset_name=args.preset, methods=tuple(args.methods), engine=args.engine, ray_options=options)  # fmt: skip
     if stop.is_set():
         print("dqnbot reproduce: stopped; each run saved a checkpoint: the same command resumes them", file=sys.stderr)
         return
     print(f"{args.out}: {len(runs)} runs done; draw them with: dqnbot plot {args.out} -o {args.out}/figure6.png")
+
+
+def cmd_sweep(args: argparse.Namespace) -> None:
+    from agent.sweep import sweep
+
+    options = _ray_options(args)
+    stop = _stop_for_engine(args.engine)
+    runs = sweep(args.file, args.out, engine=args.engine, jobs=args.jobs, device=args.device, show_progress=not args.quiet,
+                 should_stop=stop.is_set, ray_options=options)  # fmt: skip
+    if stop.is_set():
+        print("dqnbot sweep: stopped; each run saved a checkpoint: the same command resumes them", file=sys.stderr)
+        return
+    print(f"{args.out}: {len(runs)} runs done; compare them with: dqnbot plot {args.out} -o {args.out}/sweep.png")
 
 
 def cmd_plot(args: argparse.Namespace) -> None:
@@ -544,13 +509,15 @@ def cmd_plot(args: argparse.Namespace) -> None:
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.trajectory:
-        from agent.checkpoint import load_policy
-
         from agent.evaluation import evaluate
+        from agent.policy import TorchPolicy
+        from sim import RoadEnv
 
-        policy, env, label, run_seed = load_policy(args.runs, epsilon=0.0)
+        policy = TorchPolicy.load(args.runs, epsilon=0.0)
+        env, label = RoadEnv(policy.config.sim), policy.label
         path = []
-        metrics = evaluate(env, policy, args.steps, seed=run_seed if args.seed is None else args.seed, on_step=lambda info: path.append(info["pose"]))
+        seed = policy.config.evaluation.seed if args.seed is None else args.seed
+        metrics = evaluate(env, policy, args.steps, seed=seed, on_step=lambda info: path.append(info["pose"]))
         plots.plot_trajectory(env.sim.track, np.array(path), out, f"{args.steps} steps, paper score {metrics.paper_score:.0f}")
         print(f"{label}: {args.steps} steps, paper score {metrics.paper_score:.0f}")
     else:
@@ -559,22 +526,46 @@ def cmd_plot(args: argparse.Namespace) -> None:
             raise UserError(f"{args.runs}: no run folders with evaluations (evals.csv) under it")
         plots.plot_scores(runs, out, max_score=args.max_score, metric=args.metric)
         table = plots.summary(runs, args.max_score, metric=args.metric, ratio=args.ratio)
-        for row in table:
-            print(f"{row['method']}: {row['seeds']} seeds, {row['evaluations']} evaluations | final {row['final']:.0f} | best {row['best']:.0f} | "
-                  f"last 5 {row['last5']:.0f} | collapses {row['collapses']} | first at 90 % of max: {row['first_90']} | "
-                  f"first at the bar: {row['first_at_bar']} | along the road: final {row['final_progress_m']:.1f} m, best {row['best_progress_m']:.1f} m, "
-                  f"last 5 {row['last5_progress_m']:.1f} m, {100 * row['last5_backward']:.0f} % backward")  # fmt: skip
         paired = [plots.paired_difference(runs, method, "original", args.metric, args.ratio) for method in sorted(runs) if method != "original" and "original" in runs]
-        for pair in paired:
-            progress, falls = pair["last5_progress_m"], pair["collapses"]
-            print(f"{pair['method']} - original, {len(pair['seeds'])} paired seeds: last-5 metres {progress['mean']:+.1f} "
-                  f"(95 % interval {progress['ci95'][0]:+.1f} to {progress['ci95'][1]:+.1f}); collapses {falls['mean']:+.2f} per run "
-                  f"({falls['ci95'][0]:+.2f} to {falls['ci95'][1]:+.2f})")  # fmt: skip
+        print(plots.summary_text(table, paired))
         if args.json:
             import json
 
             Path(args.json).write_text(json.dumps({"metric": args.metric, "ratio": args.ratio, "methods": table, "paired": paired}, indent=1))
     print(f"wrote {out}")
+
+
+def add_engine_arguments(p: argparse.ArgumentParser) -> None:
+    """Where many runs run: this machine (--engine local) or Ray (--engine ray)."""
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="local (default): dqnbot train processes on this machine, --jobs at a time; ray: one Ray Tune trial per run (docs/cluster.md)")  # fmt: skip
+    p.add_argument("--jobs", type=at_least(1), default=2, help="local: runs at a time (default 2)")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda or cuda:N, for every run (default cpu)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    ray = p.add_argument_group("ray engine")
+    ray.add_argument("--address", help="auto or HOST:PORT: a running Ray cluster (default: start one on this machine alone)")
+    ray.add_argument("--storage", metavar="URI", help="where trials keep their checkpoints: a path every node sees (NFS) or s3://... (default OUT/.ray)")
+    ray.add_argument("--cpus-per-run", type=positive, default=1.0, help="CPUs per trial, and its torch threads (default 1)")
+    ray.add_argument("--gpus-per-run", type=non_negative, default=0.0, help="GPUs per trial; above 0 the trial trains with --device cuda (default 0)")
+    ray.add_argument("--max-failures", type=at_least(0), default=3, help="times a trial is resumed elsewhere after its node is lost (default 3)")
+
+
+def _stop_for_engine(engine: str):
+    """The local engine stops its runs on the first Ctrl-C; Ray Tune handles Ctrl-C itself
+    (the first stops the experiment with its state saved, for the same command to resume)."""
+    import threading
+
+    return _stop_on_signals() if engine == "local" else threading.Event()
+
+
+def _ray_options(args: argparse.Namespace) -> dict | None:
+    given = [flag for flag, value in (("--address", args.address), ("--storage", args.storage)) if value is not None]
+    if args.engine != "ray":
+        if given:
+            raise UserError(f"{', '.join(given)} go with --engine ray")
+        return None
+    return {"address": args.address, "storage": args.storage, "cpus_per_run": args.cpus_per_run, "gpus_per_run": args.gpus_per_run,
+            "max_failures": args.max_failures}  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -668,11 +659,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(DEFAULT_METHODS), metavar="METHOD",
                    help="original, best-target (the paper's rule, on the score), best-target-progress (the rule on metres along the road); "
                    "default: original best-target")  # fmt: skip
-    p.add_argument("--jobs", type=at_least(1), default=2, help="runs at a time (default 2)")
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
-    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda or cuda:N, for every run (default cpu)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_engine_arguments(p)
     p.set_defaults(func=cmd_reproduce)
+
+    p = command(
+        "sweep",
+        help="a grid or random search over config keys, times seeds, on this machine or a Ray cluster",
+        description="Train one run per point of the search and seed (SWEEP.toml: preset, seeds, [base] overrides, and [grid] "
+        "or [random] over dotted config keys; the format is in agent/sweep.py and docs/cluster.md). Runs go to OUT/<point>/seed<N>; "
+        "dqnbot plot OUT compares the points. Stop it at any time; the same command resumes it.",
+    )
+    p.add_argument("file", metavar="SWEEP.toml")
+    p.add_argument("--out", default="runs/sweep", help="folder for the runs (default runs/sweep)")
+    add_engine_arguments(p)
+    p.set_defaults(func=cmd_sweep)
 
     p = command("plot", help="Figure 6 (scores per evaluation by method) or, with --trajectory, Figure 7 (a path)")
     p.add_argument("runs", help="a folder of runs (Figure 6), or one run or checkpoint (--trajectory)")

@@ -38,7 +38,7 @@ class ExportReport:
     spec: ModelSpec
 
 
-def model_spec(config: TrainConfig, payload: dict) -> ModelSpec:
+def model_spec(config: TrainConfig, saved: checkpoint.SavedNetwork) -> ModelSpec:
     frame_shape = Preprocessor(config.observation, config.sim.image_shape).frame_shape
     table = config.sim.motion.table()
     digest = hashlib.sha256(json.dumps(to_dict(config), sort_keys=True).encode()).hexdigest()[:16]
@@ -59,8 +59,8 @@ def model_spec(config: TrainConfig, payload: dict) -> ModelSpec:
         method=config.dqn.method,
         preset=config.preset,
         seed=config.seed,
-        steps=int(payload.get("step", 0)),
-        score=payload.get("score"),
+        steps=saved.step,
+        score=saved.score,
         dqnbot_version=__version__,
         config_digest=digest,
     )
@@ -93,11 +93,11 @@ def export(target: str | Path, out: str | Path, samples: int = 1000, seed: int =
     path = checkpoint.find(target)
     if path.suffix == ".onnx":
         raise checkpoint.CheckpointError(f"{path} is an exported model already: export takes a run folder or its checkpoint (.pt)")
-    payload = checkpoint.load(path, needs=("config", "network"))
-    config = from_dict(TrainConfig, payload["config"])
-    spec = model_spec(config, payload)
+    saved = checkpoint.SavedNetwork.load(path)
+    config = from_dict(TrainConfig, saved.config)
+    spec = model_spec(config, saved)
     network = QNetwork(spec.frame_stack, *spec.frame_shape)
-    network.load_state_dict(payload["network"])
+    network.load_state_dict(saved.network)
     network.eval()
 
     out = Path(out)

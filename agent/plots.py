@@ -42,19 +42,24 @@ def collapses(scores: list[float], ratio: float = 0.3) -> int:
 
 
 def load_runs(root: str | Path) -> dict[str, dict[int, list[dict]]]:
-    """Every run folder under ``root`` (any depth), grouped by method (agent.reproduce's names):
-    {method: {seed: rows of evals.csv}}."""
+    """Every run folder under ``root`` (any depth, hidden folders such as the Ray engine's
+    storage left out), grouped by method (agent.reproduce's names), or, under a sweep's
+    folder, by the sweep's point (the folder above each seed's): {group: {seed: rows of evals.csv}}."""
     import json
 
     from agent.reproduce import method_of
 
+    root = Path(root)
+    by_folder = (root / "sweep.toml").exists()
     runs: dict[str, dict[int, list[dict]]] = {}
-    for evals in sorted(Path(root).rglob("evals.csv")):
+    for evals in sorted(root.rglob("evals.csv")):
+        if any(part.startswith(".") for part in evals.relative_to(root).parts):
+            continue
         config_file = evals.parent / "config.json"
         config = json.loads(config_file.read_text()) if config_file.exists() else {"dqn": {"method": "unknown"}}
         rows = read_evals(evals)
         if rows:
-            by_seed = runs.setdefault(method_of(config), {})
+            by_seed = runs.setdefault(evals.parent.parent.name if by_folder else method_of(config), {})
             by_seed[int(config.get("seed", len(by_seed)))] = rows
     return runs
 
@@ -115,6 +120,23 @@ def paired_difference(runs: dict[str, dict[int, list[dict]]], method: str, basel
         low, high = np.percentile(means, [2.5, 97.5])
         result[name] = {"per_seed": differences.tolist(), "mean": float(differences.mean()), "ci95": [float(low), float(high)]}
     return result
+
+
+def summary_text(table: list[dict], paired: list[dict]) -> str:
+    """``summary``'s rows and ``paired_difference``'s comparisons, a line each."""
+    lines = [
+        f"{row['method']}: {row['seeds']} seeds, {row['evaluations']} evaluations | final {row['final']:.0f} | best {row['best']:.0f} | "
+        f"last 5 {row['last5']:.0f} | collapses {row['collapses']} | first at 90 % of max: {row['first_90']} | "
+        f"first at the bar: {row['first_at_bar']} | along the road: final {row['final_progress_m']:.1f} m, best {row['best_progress_m']:.1f} m, "
+        f"last 5 {row['last5_progress_m']:.1f} m, {100 * row['last5_backward']:.0f} % backward"
+        for row in table
+    ]
+    for pair in paired:
+        progress, falls = pair["last5_progress_m"], pair["collapses"]
+        lines.append(f"{pair['method']} - original, {len(pair['seeds'])} paired seeds: last-5 metres {progress['mean']:+.1f} "
+                     f"(95 % interval {progress['ci95'][0]:+.1f} to {progress['ci95'][1]:+.1f}); collapses {falls['mean']:+.2f} per run "
+                     f"({falls['ci95'][0]:+.2f} to {falls['ci95'][1]:+.2f})")  # fmt: skip
+    return "\n".join(lines)
 
 
 def plot_scores(runs: dict[str, dict[int, list[dict]]], out: str | Path, max_score: float | None = None, metric: str = "paper_score") -> None:

@@ -103,9 +103,9 @@ def load_policy(target: str):
         from agent.runtime import OnnxPolicy
 
         return OnnxPolicy(target)
-    from agent.checkpoint import load_policy as load_checkpoint
+    from agent.policy import TorchPolicy
 
-    return load_checkpoint(target, epsilon=0.0)[0]
+    return TorchPolicy.load(target, epsilon=0.0)
 
 
 def score(target: str, condition: Condition, steps: int = STEPS, seed: int = 0) -> dict:

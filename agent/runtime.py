@@ -23,7 +23,7 @@ import numpy as np
 from agent.preprocess import ObservationConfig, RobotFrames
 from robot_bridge import protocol
 from robot_bridge.modelspec import ModelError, ModelSpec
-from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
+from robot_bridge.node import Node, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys
 
 
@@ -125,35 +125,30 @@ class RuntimeStats:
     decision_ms: deque = field(default_factory=_recent)  # of which: preprocessing, inference and publishing
 
 
-class Runtime:
+class Runtime(Node):
     def __init__(self, session, keys: Keys, policy: OnnxPolicy, stale_periods: float = 2.5, status_every_s: float = 1.0, out=sys.stderr):
-        self.keys, self.policy, self.out = keys, policy, out
+        super().__init__(session, keys)
+        self.policy, self.out = policy, out
         self.period_s = policy.spec.period_s
         self.stale_s = stale_periods * self.period_s
-        self.inbox = Inbox()
-        self.counters = Counters()
         self.camera_order = protocol.Freshness()
         self.stats = RuntimeStats()
         self.sequencer = protocol.Sequencer()
-        self.publishers = Publishers(session, keys, ("cmd_vel",))
-        self.decisions = Publishers(session, keys, ("decision",))  # its own, so that cmd_vel leaves alone and at once
+        self.commands = self.publishers("cmd_vel")
+        self.decisions = self.publishers("decision")  # its own, so that cmd_vel leaves alone and at once
         self.decision_sequencer = protocol.Sequencer()
-        self.subscribers = [
-            session.declare_subscriber(keys.camera, self.inbox.subscriber("camera")),
-            session.declare_subscriber(keys.scan, self.inbox.subscriber("scan")),
-            session.declare_subscriber(keys.collision, self.inbox.subscriber("collision")),
-        ]
-        self.token = session.liveliness().declare_token(keys.alive("runtime"))
+        self.subscribe("camera", "scan", "collision")
         self.status = StatusLine("dqnbot run", status_every_s, out)
         self.last_frame_at = -np.inf
         self.stopped_for_staleness = False
         self._checks = {"camera": lambda frame: check_sensors(policy.spec, frame, None), "scan": lambda scan: check_sensors(policy.spec, None, scan)}
         self._window = _recent()  # latencies since the last status line (bounded: status lines may be off)
+        self.announce("runtime")
 
     # --- parts ----------------------------------------------------------------------------
     def publish(self, linear: float, angular: float) -> None:
         meta = self.sequencer.next()
-        self.publishers.put({"cmd_vel": protocol.Command(linear, angular, meta.stamp_ns)}, meta)
+        self.commands.put({"cmd_vel": protocol.Command(linear, angular, meta.stamp_ns)}, meta)
 
     def stop_robot(self) -> None:
         self.publish(0.0, 0.0)
@@ -230,10 +225,3 @@ class Runtime:
         finally:
             self.stop_robot()
         return self.stats
-
-    def close(self) -> None:
-        self.token.undeclare()
-        for subscriber in self.subscribers:
-            subscriber.undeclare()
-        self.publishers.undeclare()
-        self.decisions.undeclare()

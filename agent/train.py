@@ -1,39 +1,34 @@
 """The training loop: batched simulator, epsilon-greedy acting, replay, DQN updates, evaluations.
 
-Read top to bottom: set up (or resume), then one loop in which all envs act in one forward
-pass, their transitions go to the replay buffer, and learning updates follow at the
-configured replay ratio; every ``evaluation.interval`` updates, a test run scores the online
-network, the best-target rule runs, and a checkpoint is written.
+``train()`` sets up (or resumes) a ``TrainingRun`` and then runs one loop: all envs act in one
+forward pass, their transitions go to the replay buffer, learning updates follow at the
+configured replay ratio, and every ``evaluation.interval`` updates a test run scores the online
+network and the best-target rule runs. The log, the progress bar, the budget, checkpoints and
+the randomisation curriculum hang off that loop as callbacks (agent.callbacks).
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
-from agent import checkpoint
 from agent.allocator import keep_freed_memory
+from agent.callbacks import EVAL_COLUMNS, Budget, Callback, Callbacks, Checkpoints, ProgressBar, ProgressFile, RunLog, WidenRandomization
+from agent.checkpoint import TrainingState, find
 from agent.config import TrainConfig
 from agent.dqn import DQN, resolve_device
-from agent.evaluation import EvalMetrics, evaluate
+from agent.evaluation import evaluate
 from agent.policy import TorchPolicy
 from agent.preprocess import FrameStack, Preprocessor
-from agent.progress import progress_bar
 from agent.replay import ReplayBuffer
 from robot_bridge.errors import UserError
 from robot_bridge.tomlconfig import from_dict, merge, to_dict
-
-EVAL_COLUMNS = [
-    "evaluation", "env_steps", "updates", "wall_s", "score", "paper_score", "collisions_per_1000", "far_fraction",
-    "progress_m", "laps", "backward_fraction", "epsilon", "best_score", "decision",
-]  # fmt: skip
 
 
 class RunExists(UserError):
@@ -52,71 +47,64 @@ class TrainResult:
     updates_per_s: float = 0.0
 
 
-class RunLog:
-    """evals.csv, TensorBoard scalars and the resolved config, in the run folder."""
+@dataclass
+class TrainingRun:
+    """A run's state as ``train()`` steps it and its callbacks see it."""
 
-    def __init__(self, run_dir: Path, config: TrainConfig, resume_step: int | None):
-        self.run_dir = run_dir
-        self.csv_path = run_dir / "evals.csv"
-        rows = []
-        if resume_step is not None and self.csv_path.exists():
-            with open(self.csv_path) as f:  # evaluations after the checkpoint are redone
-                rows = [row for row in csv.DictReader(f) if int(row["env_steps"]) <= resume_step]
-        rewritten = run_dir / ".evals.csv.tmp"  # then renamed: a kill now cannot lose the rows read above
-        with open(rewritten, "w", newline="") as f:
-            writer = csv.DictWriter(f, EVAL_COLUMNS)
-            writer.writeheader()
-            writer.writerows(rows)
-        os.replace(rewritten, self.csv_path)
-        self.rows = rows
-        (run_dir / "config.json").write_text(json.dumps(to_dict(config), indent=2))
-        from torch.utils.tensorboard import SummaryWriter
+    config: TrainConfig
+    run_dir: Path
+    agent: DQN
+    envs: Any
+    preprocess: Preprocessor
+    frames: FrameStack
+    buffer: ReplayBuffer
+    rng: np.random.Generator
+    resumed: bool = False
+    step: int = 0
+    credit: float = 0.0  # updates owed to the replay ratio
+    learn_from: int = 0  # the env step at which updates begin
+    epsilon: float = 1.0
+    wall_at_start: float = 0.0  # of the earlier sittings of a resumed run
+    started: float = field(default_factory=time.perf_counter)
+    steps_at_start: int = 0
+    updates_at_start: int = 0
 
-        self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"), purge_step=resume_step)
+    @property
+    def wall_s(self) -> float:
+        """Wall time of the whole run, over all its sittings."""
+        return self.wall_at_start + time.perf_counter() - self.started
 
-    def evaluation(self, row: dict) -> None:
-        with open(self.csv_path, "a", newline="") as f:
-            csv.DictWriter(f, EVAL_COLUMNS).writerow(row)
-        self.rows.append(row)
-        for key in ("score", "paper_score", "collisions_per_1000", "far_fraction", "progress_m", "laps"):
-            self.tensorboard.add_scalar(f"eval/{key}", float(row[key]), row["env_steps"])
+    def speed(self) -> tuple[float, float]:
+        """(env steps, updates) per second in this sitting."""
+        seconds = max(time.perf_counter() - self.started, 1e-9)
+        return (self.step - self.steps_at_start) / seconds, (self.agent.updates - self.updates_at_start) / seconds
 
-    def scalars(self, step: int, values: dict[str, float]) -> None:
-        for key, value in values.items():
-            self.tensorboard.add_scalar(key, value, step)
+    def state(self) -> TrainingState:
+        return TrainingState(
+            config=to_dict(self.config), step=self.step, dqn=self.agent.state_dict(), network=self.agent.online.state_dict(),
+            credit=self.credit, wall_s=self.wall_s, frames=self.frames.stack, rng=self.rng.bit_generator.state,
+            torch_rng=torch.get_rng_state(), envs=self.envs.get_state() if hasattr(self.envs, "get_state") else None,
+        )  # fmt: skip
 
-    def close(self) -> None:
-        self.tensorboard.close()
-
-
-def _seed_everything(seed: int) -> np.random.Generator:
-    torch.manual_seed(seed)
-    return np.random.default_rng(seed)
-
-
-def _tensors(tree):
-    """numpy arrays as tensors and RNG states as JSON, so torch.load(weights_only=True) reads them."""
-    if isinstance(tree, np.ndarray):
-        return torch.from_numpy(tree.copy())
-    if isinstance(tree, dict) and "bit_generator" in tree:
-        return json.dumps(tree)
-    if isinstance(tree, dict):
-        return {k: _tensors(v) for k, v in tree.items()}
-    if isinstance(tree, (list, tuple)):
-        return [_tensors(v) for v in tree]
-    return tree
-
-
-def _arrays(tree):
-    if isinstance(tree, torch.Tensor):
-        return tree.numpy()
-    if isinstance(tree, str) and tree.startswith("{"):
-        return json.loads(tree)
-    if isinstance(tree, dict):
-        return {k: _arrays(v) for k, v in tree.items()}
-    if isinstance(tree, list):
-        return [_arrays(v) for v in tree]
-    return tree
+    def restore(self, state: TrainingState) -> None:
+        self.step, self.credit, self.wall_at_start = state.step, state.credit, state.wall_s
+        self.steps_at_start = self.step
+        self.agent.load_state_dict(state.dqn)
+        self.updates_at_start = self.agent.updates
+        self.frames.stack[:] = state.frames
+        if state.envs is not None and hasattr(self.envs, "set_state"):
+            self.envs.set_state(state.envs)
+        else:  # an env whose state cannot be saved (a robot over zenoh): start fresh episodes
+            observations, _ = self.envs.reset(seed=self.config.seed + self.step)
+            self.frames.reset(self.preprocess(observations["camera"]))
+        self.rng.bit_generator.state = state.rng
+        torch.set_rng_state(state.torch_rng)
+        replay_file = self.run_dir / "replay.npz"
+        if self.config.checkpoint_replay and replay_file.exists():
+            self.buffer.load(replay_file)
+        else:  # refill the replay buffer before learning again
+            self.buffer.start(self.frames.stack[:, -1])
+            self.learn_from = self.step + self.config.dqn.learning_starts
 
 
 def make_envs(config: TrainConfig):
@@ -126,31 +114,29 @@ def make_envs(config: TrainConfig):
 
 
 def train(
-    config: TrainConfig,
+    config: TrainConfig | None,
     run_dir: str | Path,
     device: str = "auto",
     resume: bool = False,
     show_progress: bool = True,
     envs=None,
-    stop_after_steps: int | None = None,
     extend: dict | None = None,
     should_stop=lambda: False,
+    callbacks: list[Callback] = (),
 ) -> TrainResult:
     """Train (or, with ``resume``, continue) the run in ``run_dir``.
 
-    ``extend`` changes a resumed run's budget (``total_steps``, ``max_minutes``); ``stop_after_steps``
-    ends this call early, as a kill would, leaving the latest checkpoint behind. ``should_stop``
-    (checked before each env step) ends it as the budget does: with a checkpoint of that step,
-    which ``resume`` continues."""
+    ``extend`` changes a resumed run's budget (``total_steps``, ``max_minutes``). ``should_stop``
+    ends the run as its budget does, with a checkpoint of that step, which ``resume`` continues;
+    so does a callback's ``on_step`` returning False. ``callbacks`` run after the built-in ones."""
     run_dir = Path(run_dir)
-    latest = run_dir / "checkpoint.pt"
-    payload = None
+    saved = None
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"{run_dir} is a file, not a run folder: choose another --out")
     if resume:
-        payload = checkpoint.load(checkpoint.find(latest), needs=("config", "step", "dqn", "state", "torch_rng"))
-        config = from_dict(TrainConfig, merge(payload["config"], extend or {}))
-    elif latest.exists():
+        saved = TrainingState.load(find(run_dir / "checkpoint.pt"))
+        config = from_dict(TrainConfig, merge(saved.config, extend or {}))
+    elif (run_dir / "checkpoint.pt").exists():
         raise RunExists(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
@@ -158,152 +144,94 @@ def train(
     keep_freed_memory()
 
     dqn_cfg, n = config.dqn, config.num_envs
-    rng = _seed_everything(config.seed)
-    envs = envs if envs is not None else make_envs(config)
+    torch.manual_seed(config.seed)
     preprocess = Preprocessor(config.observation, config.sim.image_shape)
     k = config.observation.frame_stack
+    envs = envs if envs is not None else make_envs(config)
     frames = FrameStack(n, k, preprocess.frame_shape)
     buffer = ReplayBuffer(dqn_cfg.buffer_size, n, preprocess.frame_shape, k, seed=config.seed)
     agent = DQN(dqn_cfg, (k, *preprocess.frame_shape), resolve_device(device))
-    eval_env = None
-
-    step, credit, wall_s, learn_from = 0, 0.0, 0.0, dqn_cfg.learning_starts
-    if payload is None:
-        observations, _ = envs.reset(seed=config.seed)
+    run = TrainingRun(config, run_dir, agent, envs, preprocess, frames, buffer, np.random.default_rng(config.seed),
+                      resumed=saved is not None, learn_from=dqn_cfg.learning_starts)  # fmt: skip
+    if saved is None:
+        observations, _ = run.envs.reset(seed=config.seed)
         first = preprocess(observations["camera"])
-        frames.reset(first)
-        buffer.start(first)
+        run.frames.reset(first)
+        run.buffer.start(first)
     else:
-        state = _arrays(payload["state"])
-        step, credit, wall_s = state["step"], state["credit"], state["wall_s"]
-        agent.load_state_dict(payload["dqn"])
-        frames.stack[:] = state["frames"]
-        if state["envs"] is not None and hasattr(envs, "set_state"):
-            envs.set_state(state["envs"])
-        else:  # an env whose state cannot be saved (a robot over zenoh): start fresh episodes
-            observations, _ = envs.reset(seed=config.seed + step)
-            frames.reset(preprocess(observations["camera"]))
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(payload["torch_rng"])
-        replay_file = run_dir / "replay.npz"
-        if config.checkpoint_replay and replay_file.exists():
-            buffer.load(replay_file)
-        else:  # refill the replay buffer before learning again
-            buffer.start(frames.stack[:, -1])
-            learn_from = step + dqn_cfg.learning_starts
-    log = RunLog(run_dir, config, step if payload is not None else None)
+        run.restore(saved)
 
-    def save_checkpoint() -> None:
-        env_state = envs.get_state() if hasattr(envs, "get_state") else None
-        state = {"step": step, "credit": credit, "wall_s": wall_s, "envs": env_state, "frames": frames.stack, "rng": rng.bit_generator.state}
-        if config.checkpoint_replay:
-            buffer.save(run_dir / ".replay.npz.tmp.npz")
-            os.replace(run_dir / ".replay.npz.tmp.npz", run_dir / "replay.npz")
-        checkpoint.save(
-            latest,
-            {
-                "config": to_dict(config),
-                "step": step,
-                "dqn": agent.state_dict(),
-                "network": agent.online.state_dict(),
-                "state": _tensors(state),
-                "torch_rng": torch.get_rng_state(),
-            },
-        )
+    budget = Budget(config.total_steps, config.max_minutes, should_stop)
+    log = RunLog(run_dir)
+    hooks = [log, ProgressBar(budget, show_progress), ProgressFile(run_dir), Checkpoints(run_dir), budget]
+    if config.randomization_widen_steps:
+        hooks.insert(0, WidenRandomization(config.randomization_widen_steps))
+    hooks = Callbacks(hooks + list(callbacks))
+    score = evaluator(config)
 
-    def run_evaluation() -> EvalMetrics:
-        nonlocal eval_env
-        from sim import RoadEnv
-
-        if eval_env is None:
-            episode_steps = config.evaluation.episode_steps or config.sim.max_episode_steps
-            eval_env = RoadEnv(replace(config.sim, max_episode_steps=episode_steps))
-        policy = TorchPolicy(config, agent.q_values, config.evaluation.epsilon, seed=config.evaluation.seed)
-        metrics = evaluate(eval_env, policy, config.evaluation.steps, seed=config.evaluation.seed)
-        decision = agent.after_evaluation(getattr(metrics, dqn_cfg.best_target.metric))
-        row = {
-            "evaluation": len(log.rows) + 1, "env_steps": step, "updates": agent.updates, "wall_s": round(wall_s, 2),
-            **{key: round(value, 4) if isinstance(value, float) else value for key, value in metrics.as_dict().items() if key in EVAL_COLUMNS},
-            "epsilon": round(dqn_cfg.exploration.at(step), 4), "best_score": agent.rule.best_score, "decision": decision,
-        }  # fmt: skip
-        log.evaluation(row)
-        if decision == "new-best":
-            checkpoint.save(run_dir / "best.pt", {"config": to_dict(config), "step": step, "score": metrics.score, "network": agent.best_state})
-        save_checkpoint()
-        return metrics
-
-    budget_s = config.max_minutes * 60 if config.max_minutes else float("inf")
-    # A run on a time budget ends when its time is up, not at total_steps: no step-based ETA.
-    timed = {"bar_format": "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"} if config.max_minutes else {}
-    bar = progress_bar(total=config.total_steps, initial=step, unit="step", desc=f"{config.preset}/{dqn_cfg.method} seed {config.seed}",
-                       disable=not show_progress, **timed)  # fmt: skip
-    last_eval = log.rows[-1]["score"] if log.rows else "-"
-    losses: list[torch.Tensor] = []
-    session_start, wall_at_start, steps_at_start, updates_at_start = time.perf_counter(), wall_s, step, agent.updates
-
-    def elapsed() -> float:
-        return time.perf_counter() - session_start
-
-    progress_file, last_progress = run_dir / "progress.json", 0.0
-
-    def write_progress(final: bool = False) -> None:
-        nonlocal last_progress
-        if final or time.perf_counter() - last_progress > 2.0:
-            done = final and step >= config.total_steps
-            progress_file.write_text(json.dumps({"step": step, "total": config.total_steps, "updates": agent.updates, "done": done}))
-            last_progress = time.perf_counter()
-
+    hooks.on_start(run)
+    run.started = time.perf_counter()  # this sitting's clock starts at its first step, after the set-up
+    finished = False
     try:
-        while step < config.total_steps and wall_at_start + elapsed() < budget_s and not should_stop():
-            epsilon = dqn_cfg.exploration.at(step)
-            if config.randomization_widen_steps and hasattr(envs, "sim"):
-                envs.sim.randomization_scale = min(1.0, step / config.randomization_widen_steps)
-            actions = agent.act(frames.stack, epsilon, rng)
+        while hooks.on_step(run):
+            run.epsilon = dqn_cfg.exploration.at(run.step)
+            actions = agent.act(frames.stack, run.epsilon, run.rng)  # act
             observations, rewards, terminated, truncated, infos = envs.step(actions)
             done = terminated | truncated
-            current = preprocess(observations["camera"])
-            last = current.copy()
-            for i in np.flatnonzero(done):
-                last[i] = preprocess(infos["final_obs"][i]["camera"][None])[0]
-            buffer.add(actions, rewards, terminated, last, done, current)
+            current, last = next_frames(preprocess, observations, infos, done)
+            buffer.add(actions, rewards, terminated, last, done, current)  # store
             frames.push(current)
-            if done.any():
-                frames.reset(current[done], np.flatnonzero(done))
-            step += n
-            bar.update(n)
-            write_progress()
+            frames.reset(current[done], np.flatnonzero(done))
+            run.step += n
 
-            if step >= learn_from:
-                credit += n * dqn_cfg.updates_per_step
-                while credit >= 1.0:
-                    credit -= 1.0
-                    losses.append(agent.update(buffer.sample(dqn_cfg.batch_size, dqn_cfg.n_step, dqn_cfg.gamma), step))
-                    if agent.updates % config.evaluation.interval == 0:
-                        wall_s = wall_at_start + elapsed()
-                        last_eval = f"{run_evaluation().score:.0f}"
-            if len(losses) >= 200:
-                seconds = max(elapsed(), 1e-9)
-                steps_per_s = (step - steps_at_start) / seconds
-                updates_per_s = (agent.updates - updates_at_start) / seconds
-                log.scalars(step, {"train/loss": torch.stack(losses).mean().item(), "train/epsilon": epsilon,
-                                   "speed/env_steps_per_s": steps_per_s, "speed/updates_per_s": updates_per_s})  # fmt: skip
-                losses.clear()
-                time_left = ""
-                if config.max_minutes:
-                    left_s = int(max(0.0, budget_s - wall_at_start - seconds))
-                    time_left = f", {left_s // 60}:{left_s % 60:02d} left"
-                bar.set_postfix_str(f"{steps_per_s:.0f} steps/s, {updates_per_s:.0f} updates/s, eval {last_eval}{time_left}", refresh=False)
-            if stop_after_steps is not None and step >= stop_after_steps:
-                break
+            if run.step >= run.learn_from:  # learn
+                run.credit += n * dqn_cfg.updates_per_step
+                while run.credit >= 1.0:
+                    run.credit -= 1.0
+                    hooks.on_update(run, agent.update(buffer.sample(dqn_cfg.batch_size, dqn_cfg.n_step, dqn_cfg.gamma), run.step))
+                    if agent.updates % config.evaluation.interval == 0:  # evaluate; the best-target rule
+                        metrics = score(agent)
+                        decision = agent.after_evaluation(getattr(metrics, dqn_cfg.best_target.metric))
+                        hooks.on_evaluation(run, evaluation_row(run, metrics, decision, len(log.rows) + 1))
+        finished = True
     finally:
-        bar.close()
-        wall_s = wall_at_start + elapsed()
-        log.close()
-    if stop_after_steps is None:
-        save_checkpoint()
-        write_progress(final=True)
-    seconds = max(elapsed(), 1e-9)
-    return TrainResult(
-        run_dir, step, agent.updates, wall_s, log.rows, agent.rule.best_score,
-        env_steps_per_s=(step - steps_at_start) / seconds, updates_per_s=(agent.updates - updates_at_start) / seconds,
-    )  # fmt: skip
+        hooks.on_end(run, finished)
+    steps_per_s, updates_per_s = run.speed()
+    return TrainResult(run_dir, run.step, agent.updates, run.wall_s, log.rows, agent.rule.best_score, steps_per_s, updates_per_s)
+
+
+def next_frames(preprocess: Preprocessor, observations: dict, infos: dict, done: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the frames the envs show now, the frames each transition ended on): an env whose episode
+    ended shows its next episode's first frame, and its transition ends on the final frame."""
+    current = preprocess(observations["camera"])
+    last = current.copy()
+    for i in np.flatnonzero(done):
+        last[i] = preprocess(infos["final_obs"][i]["camera"][None])[0]
+    return current, last
+
+
+def evaluator(config: TrainConfig):
+    """A function that scores a DQN's online network as ``dqnbot eval`` would (the run's
+    evaluation env, seed and epsilon), on an env built at its first call."""
+    env = None
+
+    def score(agent: DQN):
+        nonlocal env
+        if env is None:
+            from sim import RoadEnv
+
+            episode_steps = config.evaluation.episode_steps or config.sim.max_episode_steps
+            env = RoadEnv(replace(config.sim, max_episode_steps=episode_steps))
+        policy = TorchPolicy(config, agent.q_values, config.evaluation.epsilon, seed=config.evaluation.seed)
+        return evaluate(env, policy, config.evaluation.steps, seed=config.evaluation.seed)
+
+    return score
+
+
+def evaluation_row(run: TrainingRun, metrics, decision: str, number: int) -> dict:
+    """One evaluation as evals.csv records it."""
+    return {
+        "evaluation": number, "env_steps": run.step, "updates": run.agent.updates, "wall_s": round(run.wall_s, 2),
+        **{key: round(value, 4) if isinstance(value, float) else value for key, value in metrics.as_dict().items() if key in EVAL_COLUMNS},
+        "epsilon": round(run.config.dqn.exploration.at(run.step), 4), "best_score": run.agent.rule.best_score, "decision": decision,
+    }  # fmt: skip

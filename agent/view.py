@@ -28,7 +28,7 @@ import numpy as np
 from agent.preprocess import to_gray
 from robot_bridge import protocol
 from robot_bridge.errors import UserError
-from robot_bridge.node import Counters, Inbox, decode_incoming
+from robot_bridge.node import Node, decode_incoming
 from robot_bridge.protocol import Keys
 
 VIEW_SCALE = 8  # /policy/view's pixels per camera pixel
@@ -105,14 +105,14 @@ def layout():
     )  # fmt: skip
 
 
-class LiveView:
+class LiveView(Node):
     """A Foxglove WebSocket server fed from a robot's namespace; call ``step`` in a loop."""
 
     def __init__(self, session, keys: Keys, host: str = "127.0.0.1", port: int = 8765, track=None):
         import foxglove
         from foxglove.channels import FrameTransformChannel, LaserScanChannel, RawImageChannel, SceneUpdateChannel
 
-        self.keys = keys
+        super().__init__(session, keys)
         self.track_lines = track_lines(track) if track is not None else None  # static: built once, sent with every scene
         try:
             self.server = foxglove.start_server(name=f"dqnbot {keys.namespace}", host=host, port=port)
@@ -125,9 +125,7 @@ class LiveView:
         self.scene = SceneUpdateChannel("/scene")
         self.cmd_vel = foxglove.Channel("/cmd_vel", schema=TWIST_SCHEMA)
         self.decision = foxglove.Channel("/policy/decision", schema=DECISION_SCHEMA)
-        self.inbox = Inbox()
-        self.counters = Counters()
-        self.subscribers = [session.declare_subscriber(getattr(keys, topic), self.inbox.subscriber(topic)) for topic in TOPICS]
+        self.subscribe(*TOPICS)
         self.path: deque[tuple[float, float]] = deque(maxlen=PATH_POINTS)
         self.pose: protocol.Odometry | None = None
         self.forwarded = 0
@@ -210,6 +208,5 @@ class LiveView:
             self.scene.log(SceneUpdate(entities=entities))
 
     def close(self) -> None:
-        for subscriber in self.subscribers:
-            subscriber.undeclare()
+        super().close()
         self.server.stop()

@@ -16,7 +16,7 @@ import numpy as np
 from agent.evaluation import EvalMetrics, Tally
 from robot_bridge import protocol
 from robot_bridge.errors import UserError
-from robot_bridge.node import Counters, Inbox, decode_incoming
+from robot_bridge.node import Node, decode_incoming
 from robot_bridge.protocol import Keys
 from sim.config import RewardConfig
 from sim.reward import is_backward, is_far, rewards
@@ -31,13 +31,12 @@ class WireScore:
     path: np.ndarray = field(repr=False)  # (steps, 3) x, y, heading from odom
 
 
-class WireScorer:
+class WireScorer(Node):
     def __init__(self, session, keys: Keys, reward: RewardConfig | None = None, track_length: float | None = None):
         self.reward = reward or RewardConfig()
         self.track_length = track_length
-        self.inbox = Inbox()
-        self.counters = Counters()
-        self.subscribers = [session.declare_subscriber(getattr(keys, t), self.inbox.subscriber(t)) for t in TOPICS]
+        super().__init__(session, keys)
+        self.subscribe(*TOPICS)
 
     def run(self, steps: int, timeout_s: float = 5.0, progress=None) -> WireScore:
         pending: dict[int, dict] = {}
@@ -79,7 +78,3 @@ class WireScorer:
                 progress(tally.steps)
         metrics = tally.metrics()
         return WireScore(metrics, np.array(path))
-
-    def close(self) -> None:
-        for subscriber in self.subscribers:
-            subscriber.undeclare()

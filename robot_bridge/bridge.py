@@ -20,7 +20,7 @@ from robot_bridge import protocol
 from robot_bridge.config import RobotConfig
 from robot_bridge.drivers import Camera, DriveTrain, HardwareError, RangeArray
 from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
-from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
+from robot_bridge.node import Node, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys
 from robot_bridge.safety import CommandGate
 
@@ -100,26 +100,22 @@ def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None) -> Hardwa
     return Hardware(camera, ranges, drive, bumper)
 
 
-class Bridge:
+class Bridge(Node):
     def __init__(self, session, keys: Keys, config: RobotConfig, hardware: Hardware, status_every_s: float = 5.0):
-        self.keys, self.config, self.hardware = keys, config, hardware
+        super().__init__(session, keys)
+        self.config, self.hardware = config, hardware
         self.period_s = config.period_s
         self.gate = CommandGate(config.safety.watchdog_periods * config.period_s, config.safety.command_max_age_s)
         self.slew = SlewLimiter(config.drive)
-        self.inbox = Inbox()
-        self.counters = Counters()
-        self.publishers = Publishers(session, keys, ("camera", "scan", "collision"))
-        self.subscribers = [
-            session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
-            session.declare_subscriber(keys.estop, self.inbox.subscriber("estop")),
-        ]
-        self.token = session.liveliness().declare_token(keys.alive("bridge"))
+        self.sensors = self.publishers("camera", "scan", "collision")
+        self.subscribe("cmd_vel", "estop")
         self.sequencer = protocol.Sequencer()
         self.status = StatusLine("dqnbot bridge", status_every_s)
         self.steps = 0
         self.duty = (0.0, 0.0)
         self.ramping = False
         self._last_drive = time.monotonic()
+        self.announce("bridge")
 
     def handle(self, item) -> None:
         decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
@@ -157,7 +153,7 @@ class Bridge:
         collided = bumped or bool((ranges <= self.config.safety.collision_distance_m).any())
         meta = self.sequencer.next(stamp)
         scan = protocol.Scan(ranges, self.config.ranges.min_m, self.config.ranges.max_m, stamp)
-        self.publishers.put({"camera": protocol.CameraFrame(image, stamp), "scan": scan, "collision": protocol.Flag(collided)}, meta)
+        self.sensors.put({"camera": protocol.CameraFrame(image, stamp), "scan": scan, "collision": protocol.Flag(collided)}, meta)
         self.steps += 1
 
     def run(self, max_steps: int | None = None, should_stop=lambda: False) -> None:
@@ -189,10 +185,7 @@ class Bridge:
 
     def close(self) -> None:
         self.hardware.drive.stop()
-        self.token.undeclare()
-        for subscriber in self.subscribers:
-            subscriber.undeclare()
-        self.publishers.undeclare()
+        super().close()
 
 
 def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -> bool:

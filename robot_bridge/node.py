@@ -1,4 +1,4 @@
-"""What every zenoh node here shares: an inbox fed by callbacks, publishers, counters.
+"""What every zenoh node here shares: ``Node``, an inbox fed by callbacks, publishers, counters.
 
 Callbacks only copy a sample's bytes into the inbox; the node's own loop decodes and acts,
 so no zenoh call ever runs inside a callback. Because they do so little, they run directly
@@ -167,6 +167,51 @@ def decode_incoming(item: Incoming, topic_type: str, counters: Counters, check=N
         return None
     counters.decoded[item.topic] = counters.decoded.get(item.topic, 0) + 1
     return message, meta
+
+
+class Node:
+    """A zenoh node: its subscriptions feed one ``Inbox`` (read by the node's own loop), its
+    samples are counted in ``Counters``, its publishers are declared once, and a liveliness
+    token, declared once the rest is up (``announce``), says it is ready. ``close()``, or
+    leaving a ``with`` block, undeclares all of it, the token first."""
+
+    def __init__(self, session, keys: Keys):
+        self.session, self.keys = session, keys
+        self.inbox = Inbox()
+        self.counters = Counters()
+        self._declared: list = []
+        self._token = None
+
+    def announce(self, name: str) -> None:
+        """Declare the liveliness token ``<ns>/alive/<name>``: the node is ready."""
+        self._token = self.session.liveliness().declare_token(self.keys.alive(name))
+
+    def subscribe(self, *topics: str) -> None:
+        """Feed the inbox with each topic's samples, each named by its topic."""
+        for topic in topics:
+            self._declared.append(self.session.declare_subscriber(getattr(self.keys, topic), self.inbox.subscriber(topic)))
+
+    def serve(self, topic: str) -> None:
+        """Feed the inbox with the queries on ``topic``'s key, for the loop to answer."""
+        self._declared.append(self.session.declare_queryable(getattr(self.keys, topic), self.inbox.queryable(topic)))
+
+    def publishers(self, *topics: str) -> Publishers:
+        publishers = Publishers(self.session, self.keys, topics)
+        self._declared.append(publishers)
+        return publishers
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        while self._declared:
+            self._declared.pop().undeclare()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_) -> None:
+        self.close()
 
 
 class StatusLine:

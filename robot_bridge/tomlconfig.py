@@ -127,15 +127,20 @@ def validate(instance: Any, path: str = "") -> None:
         own(path or type(instance).__name__)
 
 
-def load_toml(cls: type[T], file: str | Path, table: str | None = None) -> T:
-    """Read ``file`` (or one ``table`` of it) into dataclass ``cls``."""
+def read_toml(file: str | Path) -> dict[str, Any]:
+    """A TOML file as nested dicts; a missing or malformed file is a ConfigError naming it."""
     file = Path(file)
     try:
-        data = tomllib.loads(file.read_text())
+        return tomllib.loads(file.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{file}: no such config file") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{file}: not valid TOML ({error})") from None
+
+
+def load_toml(cls: type[T], file: str | Path, table: str | None = None) -> T:
+    """Read ``file`` (or one ``table`` of it) into dataclass ``cls``."""
+    data = read_toml(file)
     if table is not None:
         data = data.get(table, {})
     return from_dict(cls, data, table or "")

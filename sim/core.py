@@ -128,10 +128,15 @@ class Simulation:
             y = track.centerline[k, 1] + lateral * math.sin(normal)
             if track.clearance(x, y) >= cfg.min_clearance_m:
                 break
+        self.place(i, x, y, heading, rng, track_index=k)
+
+    def place(self, i: int, x: float, y: float, heading: float, rng: np.random.Generator, track_index: int | None = None) -> None:
+        """Set robot ``i`` down at rest at (x m, y m, heading rad), its episode started over
+        there; ``track_index``, its place on the centre line, is found when not given."""
         self.physics.place(i, x, y, heading)
         self.wheels.reset(i)
         self._poses[i] = (x, y, heading)
-        self.track_index[i] = k
+        self.track_index[i] = self.track.nearest_index(np.array([x]), np.array([y]))[0] if track_index is None else track_index
         self.progress[i] = 0.0
         self.episode_steps[i] = 0
         self._commands[i] = 0.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -72,6 +73,15 @@ class RoadEnv(gym.Env):
         self.sim.restart(0, self.np_random, seed)
         self._trail = [self.sim.poses()[0].copy()]
         return self._observation(), self.sim.info(0)
+
+    def place(self, x: float, y: float, heading_deg: float) -> dict[str, np.ndarray]:
+        """Put the robot at (x m, y m, heading deg), as a person would set it down; returns what
+        it senses there. Raises ValueError where it does not fit on the road."""
+        if self.sim.track.clearance(x, y) < self.config.robot.body_radius_m:
+            raise ValueError(f"the robot does not fit on the road at {x}, {y} (the arena is {self.config.track.arena_m} m square)")
+        self.sim.place(0, x, y, math.radians(heading_deg), self.np_random)
+        self._trail = [self.sim.poses()[0].copy()]
+        return self._observation()
 
     def step(self, action):
         linear, angular = self.sim.actions[checked_action(self.action_space, action)]

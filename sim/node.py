@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from robot_bridge import protocol
 from robot_bridge.kinematics import wheels_to_twist
-from robot_bridge.node import Counters, Inbox, Publishers, StatusLine, decode_incoming
+from robot_bridge.node import Node, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys, Meta
 from robot_bridge.safety import CommandGate
 from sim.config import SimConfig
@@ -32,28 +32,24 @@ class NodeStats:
     overruns: int = 0
 
 
-class SimNode:
+class SimNode(Node):
     def __init__(self, session, keys: Keys, config: SimConfig, lockstep: bool = True, seed: int | None = None,
                  speedup: float = 1.0, watchdog_periods: float = 2.5, status_every_s: float = 5.0):  # fmt: skip
-        self.session, self.keys, self.config = session, keys, config
+        super().__init__(session, keys)
+        self.config = config
         self.lockstep, self.speedup, self.seed = lockstep, speedup, seed
         self.period_s = config.motion.period_s / speedup
         self.env = RoadEnv(config)
-        self.inbox = Inbox()
-        self.counters = Counters()
         self.stats = NodeStats()
         self.gate = CommandGate(watchdog_periods * self.period_s, max_age_s=None)  # the bridge's own safety gate
-        self.publishers = Publishers(session, keys, SENSOR_TOPICS)
-        self.subscribers = [
-            session.declare_subscriber(keys.cmd_vel, self.inbox.subscriber("cmd_vel")),
-            session.declare_subscriber(keys.estop, self.inbox.subscriber("estop")),
-        ]
-        self.queryable = session.declare_queryable(keys.reset, self.inbox.queryable("reset"))
-        self.token = session.liveliness().declare_token(keys.alive("sim"))
+        self.sensors = self.publishers(*SENSOR_TOPICS)
+        self.subscribe("cmd_vel", "estop")
+        self.serve("reset")
         self.status = StatusLine("dqnbot sim", status_every_s)
         self.sequencer = protocol.Sequencer()
         self._observation, _ = self.env.reset(seed=seed)
         self._bytes_out = 0
+        self.announce("sim")
 
     # --- wire -------------------------------------------------------------------------
     def _messages(self, observation: dict, info: dict, collided: bool, progress_delta: float, stamp: int) -> dict:
@@ -125,7 +121,7 @@ class SimNode:
     def _step(self, meta: Meta) -> None:
         self._observation, _, collided, truncated, info = self.env.step_twist(*self._twist())
         self.stats.steps += 1  # before the reply, so that whoever has the reply also sees the count
-        self._bytes_out += self.publishers.put(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
+        self._bytes_out += self.sensors.put(self._messages(self._observation, info, collided, info["progress_delta"], meta.stamp_ns), meta)
         if (collided or truncated) and not self.lockstep:  # like a robot put back on the road
             self._observation, _ = self.env.reset()
 
@@ -164,10 +160,3 @@ class SimNode:
                 next_tick = now + self.period_s
         self._status(started)
         return self.stats
-
-    def close(self) -> None:
-        self.token.undeclare()
-        self.queryable.undeclare()
-        for subscriber in self.subscribers:
-            subscriber.undeclare()
-        self.publishers.undeclare()

@@ -19,7 +19,7 @@ from gymnasium import spaces
 
 from robot_bridge import protocol
 from robot_bridge.errors import UserError
-from robot_bridge.node import Counters, Inbox, Publishers, decode_incoming
+from robot_bridge.node import Node, decode_incoming
 from robot_bridge.session import SessionOptions, open_session
 from sim.config import SimConfig
 from sim.reward import is_backward, is_far, rewards
@@ -44,11 +44,11 @@ class ZenohRoadEnv(gym.Env):
         self.action_space = spaces.Discrete(4)
         self.actions = self.config.motion.table()
         self.session = open_session(options)
-        self.inbox = Inbox()
-        self.counters = Counters()
-        self.publishers = Publishers(self.session, self.keys, ("cmd_vel",))
-        self.subscribers = [self.session.declare_subscriber(getattr(self.keys, topic), self.inbox.subscriber(topic)) for topic in SENSOR_TOPICS]
-        self.token = self.session.liveliness().declare_token(self.keys.alive("trainer"))
+        self.node = Node(self.session, self.keys)
+        self.inbox, self.counters = self.node.inbox, self.node.counters
+        self.commands = self.node.publishers("cmd_vel")
+        self.node.subscribe(*SENSOR_TOPICS)
+        self.node.announce("trainer")
         self.sequencer = protocol.Sequencer()  # the node forgets the command sequence at every reset
         self.stale_samples = 0
         self._progress = 0.0
@@ -118,7 +118,7 @@ class ZenohRoadEnv(gym.Env):
     def step(self, action):
         linear, angular = self.actions[checked_action(self.action_space, action)]
         meta = self.sequencer.next()
-        self.publishers.put({"cmd_vel": protocol.Command(float(linear), float(angular), meta.stamp_ns)}, meta)
+        self.commands.put({"cmd_vel": protocol.Command(float(linear), float(angular), meta.stamp_ns)}, meta)
         messages = self._await(meta.seq)
         collided = messages["collision"].value
         delta = messages["progress"].value
@@ -135,9 +135,6 @@ class ZenohRoadEnv(gym.Env):
 
     def close(self) -> None:
         if self.session is not None:
-            self.token.undeclare()
-            for subscriber in self.subscribers:
-                subscriber.undeclare()
-            self.publishers.undeclare()
+            self.node.close()
             self.session.close()
             self.session = None

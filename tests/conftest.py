@@ -63,3 +63,21 @@ def node_alive(endpoint: str, name: str = "sim", timeout: float = 10.0) -> bool:
             return [str(reply.ok.key_expr) for reply in session.liveliness().get(keys.alive("*"), timeout=1.0) if reply.ok]
 
         return wait_until(lambda: keys.alive(name) in alive(), timeout=timeout)
+
+
+@pytest.fixture
+def kill_at():
+    """A training callback that raises once the run reaches a step: what a kill leaves behind
+    (the checkpoint of the last evaluation, nothing of the step it hit), with no process to kill."""
+    from agent.callbacks import Callback
+
+    class KillAt(Callback):
+        def __init__(self, step: int):
+            self.step = step
+
+        def on_step(self, run) -> bool:
+            if run.step >= self.step:
+                raise RuntimeError(f"killed at step {run.step}")
+            return True
+
+    return KillAt

@@ -30,6 +30,7 @@ def _rows(run_dir):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_smoke_training_writes_logs_and_checkpoints(tmp_path):
     result = train(preset("fast", TINY), tmp_path / "run", device="cpu", show_progress=False)
     run = tmp_path / "run"
@@ -47,10 +48,12 @@ def test_smoke_training_writes_logs_and_checkpoints(tmp_path):
         train(preset("fast", TINY), run / "evals.csv", device="cpu", show_progress=False)
 
 
-def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
+@pytest.mark.slow
+def test_resumed_run_equals_an_uninterrupted_one(tmp_path, kill_at):
     config = preset("fast", TINY)
     straight = train(config, tmp_path / "a", device="cpu", show_progress=False)
-    train(config, tmp_path / "b", device="cpu", show_progress=False, stop_after_steps=300)  # "killed" at 300
+    with pytest.raises(RuntimeError, match="killed at step 300"):
+        train(config, tmp_path / "b", device="cpu", show_progress=False, callbacks=[kill_at(300)])
     resumed = train(None, tmp_path / "b", device="cpu", resume=True, show_progress=False)
     assert resumed.env_steps == straight.env_steps and resumed.updates == straight.updates
     a, b = checkpoint.load(tmp_path / "a" / "checkpoint.pt"), checkpoint.load(tmp_path / "b" / "checkpoint.pt")
@@ -59,6 +62,7 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
     assert [r["score"] for r in _rows(tmp_path / "a")] == [r["score"] for r in _rows(tmp_path / "b")]
 
 
+@pytest.mark.slow
 def test_n_step_returns_and_a_rule_watching_progress_train_end_to_end(tmp_path):
     overrides = {**TINY, "dqn": {**TINY["dqn"], "n_step": 3, "best_target": {"metric": "progress_m"}}, "evaluation": {**TINY["evaluation"], "episode_steps": 20}}
     result = train(preset("fast", overrides), tmp_path / "run", device="cpu", show_progress=False)
@@ -71,10 +75,12 @@ def test_n_step_returns_and_a_rule_watching_progress_train_end_to_end(tmp_path):
     assert best["step"] == int(rows[progress.index(max(progress))]["env_steps"])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
-def test_a_run_trained_on_cuda_resumes_there_and_its_networks_evaluate_on_the_cpu(tmp_path):
+def test_a_run_trained_on_cuda_resumes_there_and_its_networks_evaluate_on_the_cpu(tmp_path, kill_at):
     config = preset("fast", TINY)
-    train(config, tmp_path / "run", device="cuda", show_progress=False, stop_after_steps=300)
+    with pytest.raises(RuntimeError, match="killed"):
+        train(config, tmp_path / "run", device="cuda", show_progress=False, callbacks=[kill_at(300)])
     resumed = train(None, tmp_path / "run", device="cuda", resume=True, show_progress=False)
     assert resumed.env_steps == 480 and resumed.updates == (480 - 64) // 2 + 1
     from agent.policy import TorchPolicy
@@ -85,6 +91,7 @@ def test_a_run_trained_on_cuda_resumes_there_and_its_networks_evaluate_on_the_cp
     assert policy({"camera": np.zeros(config.sim.image_shape, np.uint8)}) in range(4)
 
 
+@pytest.mark.slow
 def test_a_stop_request_saves_that_step_and_resuming_equals_an_uninterrupted_run(tmp_path):
     config = preset("fast", TINY)
     straight = train(config, tmp_path / "a", device="cpu", show_progress=False)
@@ -98,6 +105,7 @@ def test_a_stop_request_saves_that_step_and_resuming_equals_an_uninterrupted_run
         assert torch.equal(a["network"][key], b["network"][key]), key
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_training_with_a_checkpoint_of_that_step(tmp_path):
     run = tmp_path / "run"
     command = [sys.executable, "-m", "agent.cli", "train", "--preset", "fast", "--steps", "100000", "--out", str(run), "--quiet"]
@@ -144,6 +152,7 @@ def _dqnbot(*args, **kwargs):
     return subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True, text=True, **kwargs)
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_loses_at_most_one_evaluation_interval(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(
@@ -169,6 +178,7 @@ def test_sigkill_then_resume_loses_at_most_one_evaluation_interval(tmp_path):
     assert rows_after == [r for r in rows_before if int(r["env_steps"]) <= saved]
 
 
+@pytest.mark.slow
 def test_cli_train_then_eval(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text("[dqn]\nbuffer_size = 2000\nlearning_starts = 64\n[evaluation]\ninterval = 50\nsteps = 50\n")
@@ -188,3 +198,46 @@ def test_cli_train_then_eval(tmp_path):
     typo.write_text("[dqn]\ngama = 0.9\n")
     bad = _dqnbot("train", "--config", str(typo), "--out", str(tmp_path / "y"))
     assert bad.returncode == 2 and "dqn.gama: unknown key" in bad.stderr
+
+
+@pytest.mark.slow
+def test_a_callback_sees_each_update_and_evaluation_and_may_end_the_run(tmp_path):
+    from agent.callbacks import Callback
+
+    class StopAfterTwoEvaluations(Callback):
+        def __init__(self):
+            self.rows, self.updates = [], 0
+
+        def on_update(self, run, loss):
+            self.updates += 1
+
+        def on_evaluation(self, run, row):
+            self.rows.append(row)
+
+        def on_step(self, run):
+            return len(self.rows) < 2
+
+    watcher = StopAfterTwoEvaluations()
+    result = train(preset("fast", TINY), tmp_path / "run", device="cpu", show_progress=False, callbacks=[watcher])
+    assert len(watcher.rows) == 2 == len(result.evaluations) and watcher.updates == result.updates == 80
+    assert [r["score"] for r in _rows(tmp_path / "run")] == [str(r["score"]) for r in watcher.rows]
+    state = checkpoint.TrainingState.load(tmp_path / "run" / "checkpoint.pt")
+    assert state.step == result.env_steps < 480  # ended as a budget ends: a checkpoint of that step
+    assert not json.loads((tmp_path / "run" / "progress.json").read_text())["done"]
+    resumed = train(None, tmp_path / "run", device="cpu", resume=True, show_progress=False)
+    assert resumed.env_steps == 480
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_an_older_format_evaluates_but_is_not_resumed(tmp_path):
+    from agent.policy import TorchPolicy
+
+    train(preset("fast", TINY), tmp_path / "run", device="cpu", show_progress=False)
+    payload = checkpoint.load(tmp_path / "run" / "checkpoint.pt")
+    old = {"format": checkpoint.FORMAT, "version": 1, **{k: payload[k] for k in ("config", "step", "dqn", "network", "torch_rng")}, "state": {}}
+    torch.save(old, tmp_path / "old.pt")
+    with pytest.raises(checkpoint.CheckpointError, match="older dqnbot"):
+        checkpoint.TrainingState.load(tmp_path / "old.pt")
+    policy = TorchPolicy.load(tmp_path / "old.pt")
+    assert policy.label == f"{tmp_path / 'old.pt'} (step 480)"
+    assert policy({"camera": np.zeros(policy.config.sim.image_shape, np.uint8)}) in range(4)

@@ -335,6 +335,7 @@ def _zenoh_file(tmp_path, name, text):
     return str(path)
 
 
+@pytest.mark.slow
 def test_only_the_runtimes_credentials_may_drive(endpoint, video, tmp_path):
     """The documented ACL config (docs/examples): the runtime drives, an observer cannot, and a
     session without credentials is refused."""
@@ -385,6 +386,7 @@ def test_only_the_runtimes_credentials_may_drive(endpoint, video, tmp_path):
         hardware.close()
 
 
+@pytest.mark.slow
 def test_the_runtime_drives_a_bridge_on_fake_hardware_and_the_motors_stop_when_it_dies(endpoint):
     """dqnbot bridge --fake-hardware runs the whole robot side on gpiozero's mock pins; the duty
     cycles on its status line are the commanded actions through the kinematics and the limits."""

@@ -29,6 +29,7 @@ def _run(*args):
     return output
 
 
+@pytest.mark.slow
 def test_smoke_reproduction_plots_and_resume(tmp_path):
     out = tmp_path / "repro"
     _run("reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out), "--quiet")
@@ -54,15 +55,17 @@ def test_smoke_reproduction_plots_and_resume(tmp_path):
     assert "along the road: final" in output and "best-target - original, 5 paired seeds: last-5 metres" in output
 
 
-def test_a_partial_run_is_resumed(tmp_path):
+@pytest.mark.slow
+def test_a_partial_run_is_resumed(tmp_path, kill_at):
     from agent.config import preset
     from agent.reproduce import BUDGETS
     from agent.train import train
 
     out = tmp_path / "repro"
     first = run_specs(out, seeds=(0,))[0]
-    config = preset("paper", {**BUDGETS["smoke"], "dqn": {**BUDGETS["smoke"]["dqn"], "method": first.method}, "seed": 0})
-    train(config, first.folder, device="cpu", show_progress=False, stop_after_steps=250)  # "killed" part way
+    config = preset("paper", {**BUDGETS["smoke"], "dqn": {**BUDGETS["smoke"]["dqn"], "method": first.group}, "seed": 0})
+    with pytest.raises(RuntimeError, match="killed"):
+        train(config, first.folder, device="cpu", show_progress=False, callbacks=[kill_at(250)])
     assert not progress_of(first)["done"]
     from agent.reproduce import reproduce
 
@@ -72,6 +75,7 @@ def test_a_partial_run_is_resumed(tmp_path):
         reproduce("huge", 1, out)
 
 
+@pytest.mark.slow
 def test_stopping_the_comparison_stops_each_run_with_a_checkpoint(tmp_path, monkeypatch):
     from agent import checkpoint
     from agent.reproduce import BUDGETS, reproduce
@@ -85,6 +89,7 @@ def test_stopping_the_comparison_stops_each_run_with_a_checkpoint(tmp_path, monk
     assert 0 < saved < 100_000 and (progress["step"], progress["done"]) == (saved, False)
 
 
+@pytest.mark.slow
 def test_any_preset_and_the_progress_watching_method(tmp_path):
     import json
 
@@ -92,7 +97,7 @@ def test_any_preset_and_the_progress_watching_method(tmp_path):
 
     out = tmp_path / "fast"
     runs = reproduce("smoke", 2, out, seeds=(0,), show_progress=False, preset_name="fast", methods=("original", "best-target-progress"))
-    configs = {run.method: json.loads((run.folder / "config.json").read_text()) for run in runs}
+    configs = {run.group: json.loads((run.folder / "config.json").read_text()) for run in runs}
     assert {c["preset"] for c in configs.values()} == {"fast"} and configs["original"]["num_envs"] == 8
     assert configs["original"]["dqn"]["method"] == "original"
     watched = configs["best-target-progress"]["dqn"]

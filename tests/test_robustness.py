@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from agent import robustness
 from agent.evaluation import EvalMetrics, drives
@@ -44,6 +45,7 @@ def test_a_condition_holds_in_every_episode():
         assert bright["camera"].mean() > reference["camera"].mean() + 15
 
 
+@pytest.mark.slow
 def test_the_command_runs_a_tiny_suite_and_writes_json_and_a_chart(tmp_path, capsys):
     from agent.cli import main
 

@@ -94,6 +94,7 @@ def test_bench_runtime_measures_decisions_back_to_back_and_after_an_idle_period(
     assert figures["decision_after_idle_period_ms_p50"] > 0
 
 
+@pytest.mark.slow
 def test_export_verifies_onnxruntime_against_torch(tmp_path):
     from agent.config import preset
     from agent.export import export
@@ -244,6 +245,7 @@ def test_sigterm_and_sigint_publish_a_stop_and_exit_cleanly(endpoint):
             robot.close()
 
 
+@pytest.mark.slow
 def test_end_to_end_over_zenoh_scores_within_10_percent_of_in_process(endpoint):
     from agent.evaluation import evaluate
     from agent.runtime import OnnxPolicy

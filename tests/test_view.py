@@ -63,6 +63,7 @@ def _watch(port: int, seconds: float) -> tuple[dict, dict[str, list]]:
     return channels, received
 
 
+@pytest.mark.slow
 def test_a_foxglove_client_sees_camera_scan_path_commands_and_q_values_at_the_control_rate(endpoint, tmp_path):
     port = free_port()
     sim = dqnbot_process("sim", "--realtime", "--listen", endpoint, "--seed", "0", "--status-every", "0")

@@ -18,6 +18,7 @@ def _connect_env(endpoint, timeout_s=2.0, low_latency=False):
     return ZenohRoadEnv(SessionOptions(connect=(endpoint,), low_latency=low_latency), timeout_s=timeout_s)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("node_low_latency", [True, False], ids=["node-only", "client-only"])
 def test_a_low_latency_peer_talks_to_a_default_one(endpoint, node_low_latency):
     node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0", *(["--low-latency"] if node_low_latency else []))
@@ -260,6 +261,7 @@ def test_a_signal_handler_that_outlasts_the_inbox_wait_does_not_make_it_endless(
     assert item is None and waited < 2.0, (item, waited)
 
 
+@pytest.mark.slow
 def test_a_killed_node_raises_one_clear_error_and_a_restarted_one_is_picked_up(endpoint):
     env = _connect_env(endpoint, timeout_s=1.0)  # a late joiner: the env exists before the node
     node = dqnbot_process("sim", "--listen", endpoint, "--status-every", "0")
@@ -286,6 +288,24 @@ def test_a_killed_node_raises_one_clear_error_and_a_restarted_one_is_picked_up(e
 
 def test_nodes_announce_themselves_with_liveliness_tokens(endpoint, node_in_thread):
     assert node_alive(endpoint)
+
+
+def test_a_node_leaving_its_with_block_is_gone_from_the_wire(endpoint):
+    keys = protocol.Keys()
+    with open_session(SessionOptions(listen=(endpoint,))) as session, open_session(SessionOptions(connect=(endpoint,))) as watcher:
+
+        def alive() -> list[str]:
+            return [str(reply.ok.key_expr) for reply in watcher.liveliness().get(keys.alive("*"), timeout=1.0) if reply.ok]
+
+        with SimNode(session, keys, SimConfig(), seed=0, status_every_s=0) as node:
+            assert wait_until(lambda: keys.alive("sim") in alive(), timeout=10)
+            list(watcher.get(keys.reset, payload=b"{}", timeout=1.0))  # times out: the node's loop is not running to answer
+            assert node.inbox.get(timeout=2.0).topic == "reset"  # but its queryable took the query
+        assert wait_until(lambda: keys.alive("sim") not in alive(), timeout=10)
+        assert node._declared == [] and node._token is None
+        list(watcher.get(keys.reset, payload=b"{}", timeout=0.5))
+        watcher.put(keys.cmd_vel, protocol.encode(protocol.Command(0.1, 0.0))[0])
+        assert node.inbox.get(timeout=1.0) is None  # no queryable, no subscriber left to feed it
 
 
 def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
@@ -343,6 +363,7 @@ def test_record_then_read_back_with_the_mcap_readers(endpoint, tmp_path):
     assert all(np.array_equal(a, b) for a, b in zip(cameras, frames))
 
 
+@pytest.mark.slow
 def test_a_killed_recorder_loses_at_most_its_last_second(endpoint, tmp_path, capsys):
     from agent.cli import main
     from robot_bridge.recording import read_messages
@@ -370,6 +391,7 @@ def test_a_killed_recorder_loses_at_most_its_last_second(endpoint, tmp_path, cap
     assert "was not closed" in captured.err and "replayed 30 messages" in captured.out
 
 
+@pytest.mark.slow
 def test_training_through_a_sim_node_over_zenoh(endpoint, tmp_path):
     import csv
 
