@@ -102,23 +102,22 @@ def _sim_config(args: argparse.Namespace):
 
 
 def cmd_sim_view(args: argparse.Namespace) -> None:
+    from agent.evaluation import evaluate
     from sim import RoadEnv
     from sim.render import save_png, with_camera_view
     from sim.scripted import CentreKeeper
 
     env = RoadEnv(_sim_config(args), render_mode="rgb_array")
-    observation, _ = env.reset(seed=args.seed)
-    steps = 0
     if args.pose is not None:
+        env.reset(seed=args.seed)
         try:
             observation = env.place(*args.pose)
         except ValueError as error:
             raise UserError(f"--pose: {error}") from None
-    else:  # the scripted driver, until the episode ends
-        policy, done = CentreKeeper(), False
-        while steps < args.steps and not done:
-            observation, _, terminated, truncated, _ = env.step(policy(observation))
-            steps, done = steps + 1, terminated or truncated
+        steps = 0
+    else:  # the scripted driver, until its episode ends
+        steps = evaluate(env, CentreKeeper(), args.steps, seed=args.seed, episodes=1).steps
+        observation = env.observe()
     world = env.render()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

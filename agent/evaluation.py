@@ -88,15 +88,16 @@ class Tally:
 
 
 def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress: Callable[[int], None] | None = None,
-             on_step: Callable[[dict], None] | None = None) -> EvalMetrics:  # fmt: skip
-    """Run ``policy`` on ``env`` (a RoadEnv, or one with the same info keys) for ``steps`` steps.
+             on_step: Callable[[dict], None] | None = None, episodes: int | None = None) -> EvalMetrics:  # fmt: skip
+    """Run ``policy`` on ``env`` (a RoadEnv, or one with the same info keys) for ``steps`` steps,
+    or until ``episodes`` episodes have ended (the env then left as the last one ended).
 
     ``on_step(info)`` sees every step's info, and the info of each reset (a path, a recording)."""
     observation, info = env.reset(seed=seed)
     policy.reset()
     if on_step is not None:
         on_step(info)
-    tally = Tally()
+    tally, ended = Tally(), 0
     for step in range(steps):
         action = policy(observation)
         observation, reward, terminated, truncated, info = env.step(action)
@@ -104,6 +105,9 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
         if on_step is not None:
             on_step(info)
         if terminated or truncated:
+            ended += 1
+            if episodes is not None and ended >= episodes:
+                break
             observation, info = env.reset()
             policy.reset()
             if on_step is not None:

@@ -65,14 +65,15 @@ class RoadEnv(gym.Env):
     def track_length(self) -> float:
         return self.sim.track.length
 
-    def _observation(self) -> dict[str, np.ndarray]:
+    def observe(self) -> dict[str, np.ndarray]:
+        """What the robot senses where it is now (a fresh camera frame, with its noise)."""
         return {"camera": self.sim.images([self.np_random])[0], "range": self.sim.ranges[0].astype(np.float32)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.sim.restart(0, self.np_random, seed)
         self._trail = [self.sim.poses()[0].copy()]
-        return self._observation(), self.sim.info(0)
+        return self.observe(), self.sim.info(0)
 
     def place(self, x: float, y: float, heading_deg: float) -> dict[str, np.ndarray]:
         """Put the robot at (x m, y m, heading deg), as a person would set it down; returns what
@@ -81,7 +82,7 @@ class RoadEnv(gym.Env):
             raise ValueError(f"the robot does not fit on the road at {x}, {y} (the arena is {self.config.track.arena_m} m square)")
         self.sim.place(0, x, y, math.radians(heading_deg), self.np_random)
         self._trail = [self.sim.poses()[0].copy()]
-        return self._observation()
+        return self.observe()
 
     def step(self, action):
         linear, angular = self.sim.actions[checked_action(self.action_space, action)]
@@ -93,7 +94,7 @@ class RoadEnv(gym.Env):
         self._trail.append(self.sim.poses()[0].copy())
         terminated = bool(result.collided[0])
         truncated = bool(self.sim.episode_steps[0] >= self.config.max_episode_steps) and not terminated
-        return self._observation(), float(result.reward[0]), terminated, truncated, self.sim.info(0, result)
+        return self.observe(), float(result.reward[0]), terminated, truncated, self.sim.info(0, result)
 
     def render(self):
         if self.render_mode != "rgb_array":

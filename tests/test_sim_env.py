@@ -225,3 +225,14 @@ def test_sim_view_compares_a_real_frame_with_the_simulated_one_from_the_same_pos
     with pytest.raises(SystemExit):
         main(["sim-view", "--pose", "1.5,east", "-o", str(out)])
     assert "expected X,Y,HEADING" in capsys.readouterr().err
+
+
+def test_an_evaluation_may_end_with_its_first_episode_and_leave_the_env_as_it_ended():
+    from agent.evaluation import evaluate
+    from sim.scripted import RandomPolicy
+
+    env = RoadEnv()
+    full = evaluate(env, RandomPolicy(0), 400, seed=0)
+    first = evaluate(env, RandomPolicy(0), 400, seed=0, episodes=1)
+    assert full.collisions >= 2 and first.collisions == 1 and first.steps < full.steps == 400
+    assert env.sim.episode_steps[0] == first.steps  # not reset after the episode ended
