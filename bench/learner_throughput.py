@@ -82,41 +82,14 @@ def in_fresh_interpreter(run: str, steps: int, device: str) -> dict:
 
 
 def stable_baselines3(steps: int) -> dict:
-    import gymnasium as gym
-    import torch
-    from gymnasium.wrappers import FrameStackObservation
     from stable_baselines3 import DQN
-    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-    from agent.network import QNetwork
-    from agent.preprocess import to_gray
-    from sim import RoadEnv
+    from sb3 import gray_stacks, paper_features
 
-    class Gray(gym.ObservationWrapper):
-        def __init__(self, env):
-            super().__init__(env)
-            h, w, _ = env.observation_space["camera"].shape
-            self.observation_space = gym.spaces.Box(0, 255, (h, w), np.uint8)
-
-        def observation(self, observation):
-            return to_gray(observation["camera"])
-
-    class PaperFeatures(BaseFeaturesExtractor):
-        """The paper's CNN up to its 256-unit layer; SB3 adds the 4-way output layer."""
-
-        def __init__(self, observation_space):
-            super().__init__(observation_space, features_dim=256)
-            network = QNetwork(*observation_space.shape)
-            self.body = torch.nn.Sequential(network.features, network.head[0], network.head[1])
-
-        def forward(self, observations):
-            return self.body(observations)
-
-    env = FrameStackObservation(Gray(RoadEnv()), 4)
     model = DQN(
-        "CnnPolicy", env, buffer_size=20_000, learning_starts=64, batch_size=32, gamma=0.99, train_freq=1, gradient_steps=1,
+        "CnnPolicy", gray_stacks(), buffer_size=20_000, learning_starts=64, batch_size=32, gamma=0.99, train_freq=1, gradient_steps=1,
         target_update_interval=1000, exploration_initial_eps=0.2, exploration_final_eps=0.2, learning_rate=2.5e-4,
-        policy_kwargs={"features_extractor_class": PaperFeatures, "net_arch": []}, seed=0, device="cpu",
+        policy_kwargs={"features_extractor_class": paper_features(), "net_arch": []}, seed=0, device="cpu",
     )  # fmt: skip
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
