@@ -561,7 +561,7 @@ def _ray_options(args: argparse.Namespace) -> dict | None:
     given = [flag for flag, value in (("--address", args.address), ("--storage", args.storage)) if value is not None]
     if args.engine != "ray":
         if given:
-            raise UserError(f"{', '.join(given)} go with --engine ray")
+            raise UserError(f"{' and '.join(given)} {'go' if len(given) > 1 else 'goes'} with --engine ray")
         return None
     return {"address": args.address, "storage": args.storage, "cpus_per_run": args.cpus_per_run, "gpus_per_run": args.gpus_per_run,
             "max_failures": args.max_failures}  # fmt: skip

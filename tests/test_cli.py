@@ -25,6 +25,8 @@ from agent.cli import main
         (["sim", "--status-every", "-1"], "argument --status-every: must be zero or positive, got -1.0"),
         (["train", "--device", "tpu"], "argument --device: expected auto, cpu, cuda or cuda:N, got 'tpu'"),
         (["eval", "--device", "cuda:x"], "argument --device: expected auto, cpu, cuda or cuda:N, got 'cuda:x'"),
+        (["reproduce", "--cpus-per-run", "0"], "argument --cpus-per-run: must be positive, got 0.0"),
+        (["sweep", "s.toml", "--engine", "spark"], "argument --engine: invalid choice: 'spark'"),
     ],
 )
 def test_bad_values_are_refused_by_name(argv, message, capsys):
@@ -128,3 +130,9 @@ def test_every_command_says_what_it_does_in_its_help(capsys):
         description = rest.split("\n\n")[0]
         assert not description.startswith(("options:", "positional arguments:")), f"dqnbot {name} --help has no description"
         assert description.rstrip().endswith("."), f"dqnbot {name}: {description!r}"
+
+
+def test_ray_flags_without_the_ray_engine_are_refused(tmp_path, capsys):
+    assert main(["reproduce", "--budget", "smoke", "--address", "auto", "--out", str(tmp_path / "r")]) == 2
+    assert "--address goes with --engine ray" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # refused before anything was written
