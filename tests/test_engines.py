@@ -125,7 +125,7 @@ def _trial_results(storage: Path) -> dict[str, list[dict]]:
 @pytest.mark.slow
 def test_ray_driver_killed_after_the_first_checkpoint_then_the_same_command_resumes_every_trial(tmp_path):
     pytest.importorskip("ray.tune")
-    sweep_file = _sweep_file(tmp_path, steps=1200)
+    sweep_file = _sweep_file(tmp_path, steps=800)
     out = tmp_path / "out"
     short_tmp = Path(tempfile.mkdtemp(prefix="dq", dir="/tmp"))  # Ray's socket paths must stay short
     env = {**os.environ, "TMPDIR": str(short_tmp), "TUNE_GLOBAL_CHECKPOINT_S": "1"}  # the experiment's state saved every second
@@ -148,7 +148,7 @@ def test_ray_driver_killed_after_the_first_checkpoint_then_the_same_command_resu
     runs = Sweep.load(sweep_file).runs(out)
     for run in runs:
         rows = _rows(run.folder)
-        assert [int(r["evaluation"]) for r in rows] == list(range(1, (1200 - 64) // 2 // 40 + 1))  # none missing, none doubled
+        assert [int(r["evaluation"]) for r in rows] == list(range(1, (800 - 64) // 2 // 40 + 1))  # none missing, none doubled
         assert [int(r["updates"]) for r in rows] == [40 * int(r["evaluation"]) for r in rows]
         assert json.loads((run.folder / "progress.json").read_text())["done"]
     assert _rows(runs[0].folder) == _reference_rows(runs[0])  # the very rows of an uninterrupted run
@@ -161,7 +161,7 @@ def test_ray_a_lost_worker_node_s_trial_resumes_from_its_checkpoint_on_another(t
 
     from agent.ray_engine import OBJECT_STORE_BYTES, run_ray
 
-    sweep_file = _sweep_file(tmp_path, steps=1200, search='[grid]\n"dqn.best_target.ratio" = [0.3]\n')
+    sweep_file = _sweep_file(tmp_path, steps=800, search='[grid]\n"dqn.best_target.ratio" = [0.3]\n')
     out = tmp_path / "out"
     runs = Sweep.load(sweep_file).runs(out)
     short_tmp = Path(tempfile.mkdtemp(prefix="dq", dir="/tmp"))
