@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agent.runs import RunSpec, progress_of, run_local, toml_text
+from agent.runs import RunSpec, check_engine, progress_of, run_on, toml_text
 from robot_bridge.errors import UserError
 
 __all__ = ["BUDGETS", "METHODS", "RunSpec", "method_of", "progress_of", "reproduce", "run_specs"]
@@ -76,8 +76,7 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise UserError(f"--methods must name some of {', '.join(METHODS)}, got {', '.join(methods) or 'none'}")
-    if engine not in ("local", "ray"):
-        raise UserError(f"--engine must be local or ray, got {engine!r}")
+    check_engine(engine)  # before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     existing = _preset_of(out)
@@ -92,10 +91,5 @@ def reproduce(budget: str, jobs: int, out: str | Path, seeds=SEEDS, device: str 
     for other in others:
         other.unlink()  # its runs are gone
     config_file.write_text(toml_text(BUDGETS[budget]))
-    if engine == "ray":
-        from agent.ray_engine import run_ray
-
-        run_ray(runs, out, device=device, show_progress=show_progress, **(ray_options or {}))
-    else:
-        run_local(runs, jobs, device, show_progress, should_stop, desc=f"reproduce ({budget})")
+    run_on(engine, runs, out, jobs, device, show_progress, should_stop, f"reproduce ({budget})", ray_options)
     return runs

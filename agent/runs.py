@@ -19,6 +19,13 @@ from pathlib import Path
 
 from robot_bridge.errors import UserError
 
+ENGINES = ("local", "ray")
+
+
+def check_engine(engine: str) -> None:
+    if engine not in ENGINES:
+        raise UserError(f"--engine must be local or ray, got {engine!r}")
+
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -65,13 +72,26 @@ def toml_text(overrides: dict, prefix: str = "") -> str:
     return "\n".join(head + scalars + tables) + "\n"
 
 
-def prepare(runs: list[RunSpec]) -> None:
-    """Check every run's config before any starts; write each group's config.toml."""
-    for run in runs:
-        run.train_config()  # a ConfigError names the bad key
+def prepare(runs: list[RunSpec]) -> dict[RunSpec, int]:
+    """Check every run's config before any starts (a ConfigError names the bad key); write each
+    group's config.toml. Returns each run's total env steps."""
+    totals = {run: run.train_config().total_steps for run in runs}
     for run in runs:
         run.config_file.parent.mkdir(parents=True, exist_ok=True)
         run.config_file.write_text(toml_text(run.overrides))
+    return totals
+
+
+def run_on(engine: str, runs: list[RunSpec], out: Path, jobs: int = 2, device: str = "cpu", show_progress: bool = True,
+           should_stop=lambda: False, desc: str = "runs", ray_options: dict | None = None) -> None:  # fmt: skip
+    """``runs`` on the named engine: "local" (``run_local``) or "ray" (agent.ray_engine.run_ray)."""
+    check_engine(engine)
+    if engine == "ray":
+        from agent.ray_engine import run_ray
+
+        run_ray(runs, out, device=device, show_progress=show_progress, **(ray_options or {}))
+    else:
+        run_local(runs, jobs, device, show_progress, should_stop, desc=desc)
 
 
 def pending(runs: list[RunSpec]) -> list[RunSpec]:
@@ -89,9 +109,8 @@ def run_local(runs: list[RunSpec], jobs: int, device: str = "cpu", show_progress
 
     if jobs < 1:
         raise UserError(f"--jobs must be at least 1, got {jobs}")
-    prepare(runs)
+    totals = prepare(runs)
     waiting = pending(runs)
-    totals = {run: run.train_config().total_steps for run in runs}
     threads = max(1, (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) // jobs)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "DQNBOT_TORCH_THREADS": str(threads)}
     running: list[tuple[RunSpec, subprocess.Popen]] = []

@@ -148,11 +148,10 @@ def point_name(point: dict[str, Any]) -> str:
 
 def sweep(file: str | Path, out: str | Path, engine: str = "local", jobs: int = 2, device: str = "cpu", show_progress: bool = True,
           should_stop=lambda: False, ray_options: dict | None = None) -> list[RunSpec]:  # fmt: skip
-    from agent.runs import run_local
+    from agent.runs import check_engine, run_on
     from robot_bridge.errors import UserError
 
-    if engine not in ("local", "ray"):
-        raise UserError(f"--engine must be local or ray, got {engine!r}")
+    check_engine(engine)  # before anything is written
     plan = Sweep.load(file)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -161,10 +160,5 @@ def sweep(file: str | Path, out: str | Path, engine: str = "local", jobs: int = 
         raise UserError(f"{out} holds another sweep ({kept}): choose another --out, or run that sweep file again")
     shutil.copyfile(file, kept)
     runs = plan.runs(out)
-    if engine == "ray":
-        from agent.ray_engine import run_ray
-
-        run_ray(runs, out, device=device, show_progress=show_progress, **(ray_options or {}))
-    else:
-        run_local(runs, jobs, device, show_progress, should_stop, desc=f"sweep {Path(file).name}")
+    run_on(engine, runs, out, jobs, device, show_progress, should_stop, f"sweep {Path(file).name}", ray_options)
     return runs
