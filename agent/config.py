@@ -163,7 +163,8 @@ def _robust() -> dict[str, Any]:
     """The fast preset in a randomised world (sim.randomization.ROBUST_RANGES, widening over the
     first 60,000 env steps), half of its episodes on a pool of random roads, paid more for
     progress so that rocking in place never pays as well as driving when the view is hard to
-    read. Episodes of at most 500 steps, so that a run meets four times as many draws of the
+    read, and charged for each step close to a wall, so that the robot keeps a margin that a
+    camera mounted a little differently does not use up. Episodes of at most 500 steps, so that a run meets four times as many draws of the
     conditions; every sampled stack shifted by up to 2 pixels (DrQ), so that the network does not
     hang on where exactly the road lies in the image, which the camera's mount moves;
     three-step returns, which carry the cost of a drift towards a wall back to the steering that
@@ -181,7 +182,7 @@ def _robust() -> dict[str, Any]:
             "randomization_widen_steps": 60_000,
             "sim": {
                 "max_episode_steps": 500,
-                "reward": {"progress_per_m": 200.0},
+                "reward": {"progress_per_m": 200.0, "otherwise": -10.0},
                 "randomization": ROBUST_RANGES,
                 "track": {"random_fraction": 0.5},
             },

@@ -44,17 +44,24 @@ def _rows(folder: Path) -> list[dict]:
         return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]
 
 
-def _reference_rows(run) -> list[dict]:
-    """The run trained straight through in this process, one torch thread as a trial has."""
-    from agent.train import train
+RAY_STEPS = 800  # long enough that a trial is still running when the test kills something
 
-    folder = Path(tempfile.mkdtemp()) / "reference"
-    os.environ["DQNBOT_TORCH_THREADS"] = "1"
-    try:
-        train(run.train_config(), folder, device="cpu", show_progress=False)
-    finally:
-        del os.environ["DQNBOT_TORCH_THREADS"]
-    return _rows(folder)
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    """The two-point sweep, straight through on the local engine with one torch thread a run
+    (as a one-CPU trial has): the rows every interrupted Ray trial must end up with."""
+    from agent.cli import main
+
+    root = tmp_path_factory.mktemp("local")
+    sweep_file = _sweep_file(root, steps=RAY_STEPS)
+    out = root / "out"
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--jobs", str(len(os.sched_getaffinity(0))), "--quiet"]) == 0
+    return out
+
+
+def _uninterrupted_rows(local_sweep: Path, run) -> list[dict]:
+    return _rows(local_sweep / run.folder.parent.name / run.folder.name)
 
 
 def test_a_sweep_file_describes_its_points_and_refuses_what_it_cannot_run(tmp_path):
@@ -80,12 +87,11 @@ def test_a_sweep_file_describes_its_points_and_refuses_what_it_cannot_run(tmp_pa
 
 
 @pytest.mark.slow
-def test_a_sweep_on_this_machine_lays_out_its_points_and_plot_compares_them(tmp_path):
+def test_a_sweep_on_this_machine_lays_out_its_points_and_plot_compares_them(local_sweep, tmp_path):
     from agent.cli import main
     from agent.plots import load_runs
 
-    out = tmp_path / "out"
-    assert main(["sweep", str(_sweep_file(tmp_path)), "--out", str(out), "--jobs", "2", "--quiet"]) == 0
+    out = local_sweep
     assert {p.name for p in out.iterdir() if p.is_dir()} == {"dqn.best_target.ratio=0.3", "dqn.best_target.ratio=0.6"}
     configs = {p.name: json.loads((p / "seed0" / "config.json").read_text()) for p in out.iterdir() if p.is_dir()}
     assert {name: c["dqn"]["best_target"]["ratio"] for name, c in configs.items()} == {"dqn.best_target.ratio=0.3": 0.3, "dqn.best_target.ratio=0.6": 0.6}
@@ -123,9 +129,9 @@ def _trial_results(storage: Path) -> dict[str, list[dict]]:
 
 
 @pytest.mark.slow
-def test_ray_driver_killed_after_the_first_checkpoint_then_the_same_command_resumes_every_trial(tmp_path):
+def test_ray_driver_killed_after_the_first_checkpoint_then_the_same_command_resumes_every_trial(local_sweep, tmp_path):
     pytest.importorskip("ray.tune")
-    sweep_file = _sweep_file(tmp_path, steps=800)
+    sweep_file = _sweep_file(tmp_path, steps=RAY_STEPS)
     out = tmp_path / "out"
     short_tmp = Path(tempfile.mkdtemp(prefix="dq", dir="/tmp"))  # Ray's socket paths must stay short
     env = {**os.environ, "TMPDIR": str(short_tmp), "TUNE_GLOBAL_CHECKPOINT_S": "1"}  # the experiment's state saved every second
@@ -148,20 +154,19 @@ def test_ray_driver_killed_after_the_first_checkpoint_then_the_same_command_resu
     runs = Sweep.load(sweep_file).runs(out)
     for run in runs:
         rows = _rows(run.folder)
-        assert [int(r["evaluation"]) for r in rows] == list(range(1, (800 - 64) // 2 // 40 + 1))  # none missing, none doubled
-        assert [int(r["updates"]) for r in rows] == [40 * int(r["evaluation"]) for r in rows]
+        assert [int(r["evaluation"]) for r in rows] == list(range(1, (RAY_STEPS - 64) // 2 // 40 + 1))  # none missing, none doubled
+        assert rows == _uninterrupted_rows(local_sweep, run)  # the very rows of an uninterrupted run
         assert json.loads((run.folder / "progress.json").read_text())["done"]
-    assert _rows(runs[0].folder) == _reference_rows(runs[0])  # the very rows of an uninterrupted run
 
 
 @pytest.mark.slow
-def test_ray_a_lost_worker_node_s_trial_resumes_from_its_checkpoint_on_another(tmp_path):
+def test_ray_a_lost_worker_node_s_trial_resumes_from_its_checkpoint_on_another(local_sweep, tmp_path):
     pytest.importorskip("ray.tune")
     from ray.cluster_utils import Cluster
 
     from agent.ray_engine import OBJECT_STORE_BYTES, run_ray
 
-    sweep_file = _sweep_file(tmp_path, steps=800, search='[grid]\n"dqn.best_target.ratio" = [0.3]\n')
+    sweep_file = _sweep_file(tmp_path, steps=RAY_STEPS, search='[grid]\n"dqn.best_target.ratio" = [0.3]\n')
     out = tmp_path / "out"
     runs = Sweep.load(sweep_file).runs(out)
     short_tmp = Path(tempfile.mkdtemp(prefix="dq", dir="/tmp"))
@@ -199,4 +204,4 @@ def test_ray_a_lost_worker_node_s_trial_resumes_from_its_checkpoint_on_another(t
     (rows,) = _trial_results(storage).values()
     assert {r["node_id"] for r in rows} == {node_id, next(n.node_id for n in workers if n is not lost)}
     assert rows[-1]["done"] and rows[-1]["resumed_from"] > 0
-    assert _rows(runs[0].folder) == _reference_rows(runs[0])
+    assert _rows(runs[0].folder) == _uninterrupted_rows(local_sweep, runs[0])

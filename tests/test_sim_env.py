@@ -95,6 +95,15 @@ def test_reward_far_backward_and_progress():
     paid.reset(seed=0)
     _, reward, _, _, info = paid.step(0)
     assert reward == pytest.approx(10.0 + 100.0 * info["progress_delta"])
+    charged = RoadEnv(dataclasses.replace(SimConfig(), reward=dataclasses.replace(SimConfig().reward, otherwise=-10.0)))
+    charged.reset(seed=0)
+    track = charged.sim.track
+    i = charged.sim.track_index[0]
+    heading = track.tangent_angle[i]
+    x, y = track.centerline[i] + 0.2 * np.array([-np.sin(heading), np.cos(heading)])  # 20 cm left of the centre line
+    charged.place(x, y, np.degrees(heading))
+    _, reward, _, _, info = charged.step(0)
+    assert not info["far"] and not info["collision"] and reward == -10.0  # near a wall: the robust preset's charge
 
 
 def test_truncation_at_the_episode_limit():
