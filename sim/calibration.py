@@ -49,9 +49,11 @@ class Intrinsics:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def normalised(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Image points (OpenCV pixel coordinates) to ideal normalised coordinates: right and down."""
+        """Image points (OpenCV pixel coordinates, arrays that broadcast together) to ideal
+        normalised coordinates: right and down."""
         if not any(self.distortion):
             return (np.asarray(x, np.float64) - self.cx) / self.fx, (np.asarray(y, np.float64) - self.cy) / self.fy
+        x, y = np.broadcast_arrays(x, y)
         points = np.stack([np.ravel(x), np.ravel(y)], axis=-1).astype(np.float64)[:, None, :]
         ideal = cv2.undistortPoints(points, self.matrix, np.array(self.distortion, np.float64))[:, 0]
         return ideal[:, 0].reshape(np.shape(x)), ideal[:, 1].reshape(np.shape(y))

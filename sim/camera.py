@@ -62,6 +62,20 @@ def _textured_class_map(track: Track, texture_scale_m: float, texture_seed: int)
     return textured
 
 
+def _camera_axes(config: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera's forward, left and up unit vectors in the robot's frame (REP 103: x forward,
+    y left, z up), from its pitch (down), yaw (left) and roll."""
+    pitch, yaw, roll = (math.radians(a) for a in (config.pitch_deg, config.yaw_deg, config.roll_deg))
+    forward = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
+    up = np.array([math.sin(pitch), 0.0, math.cos(pitch)])
+    left = np.array([0.0, 1.0, 0.0])
+    # A small roll keeps image columns close enough to vertical for the tall-wall rule in Camera.
+    left, up = math.cos(roll) * left + math.sin(roll) * up, math.cos(roll) * up - math.sin(roll) * left
+    c, s = math.cos(yaw), math.sin(yaw)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return turn @ forward, turn @ left, turn @ up
+
+
 class Camera:
     """Renders one camera's class image, (N, H, W) uint8, for N robot poses."""
 
@@ -70,44 +84,40 @@ class Camera:
         self.track = track
         w, h = config.capture_size
         lens = config.intrinsics()
-        xs = np.arange(w, dtype=np.float64)
-        ys = np.arange(2 * h) / 2  # pixel centres and half-way rows, OpenCV pixel coordinates
-        uu, vv = lens.normalised(*np.meshgrid(xs, ys))  # (2H, W): right and down on the image
-        pitch, yaw, roll = (math.radians(a) for a in (config.pitch_deg, config.yaw_deg, config.roll_deg))
-        forward = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
-        up = np.array([math.sin(pitch), 0.0, math.cos(pitch)])
-        left = np.array([0.0, 1.0, 0.0])
-        # A small roll keeps image columns close enough to vertical for the tall-wall rule below.
-        left, up = math.cos(roll) * left + math.sin(roll) * up, math.cos(roll) * up - math.sin(roll) * left
-        rays = forward + (-uu)[..., None] * left + (-vv)[..., None] * up
-        c, s = math.cos(yaw), math.sin(yaw)
-        rays = rays @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
-        dx, dy, dz = rays[..., 0], rays[..., 1], rays[..., 2]
-        cam = np.array([config.forward_m, 0.0])
-        cam_h = config.height_m
+        # pixel centres and half-way rows (OpenCV pixel coordinates), bottom row first: each
+        # column's samples run from the nearest floor point outwards
+        ys = np.arange(2 * h - 1, -1, -1) / 2
+        uu, vv = lens.normalised(np.arange(w, dtype=np.float64)[None, :], ys[:, None])  # right and down on the image, (2H, W) as broadcast
+        forward, left, up = _camera_axes(config)
+        dx, dy, dz = (forward[k] - uu * left[k] - vv * up[k] for k in range(3))  # each ray, in the robot's frame
+        cam_x, cam_h = config.forward_m, config.height_m
 
         descending = dz < -1e-9
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_body = np.where(descending, (cam_h - robot.body_height_m) / -dz, np.inf)
             t_floor = np.where(descending, cam_h / -dz, 0.0)
-        body_xy = cam + t_body[..., None] * np.stack([dx, dy], axis=-1)
-        is_body = (cam_h > robot.body_height_m) & descending & (np.hypot(body_xy[..., 0], body_xy[..., 1]) <= robot.body_radius_m)
-        floor_xy = cam + t_floor[..., None] * np.stack([dx, dy], axis=-1)
         # A rising ray meets no floor: it is wall unless it clears the walls' top before the
         # farthest wall the column sees; its sample stays under the robot and never blocks.
-        floor_xy[~descending] = 0.0
         # Stored column by column, nearest sample first, so each column's first wall is one argmax;
         # a last sample far off the map reads as wall, so every column has one.
-        columns = floor_xy[::-1].transpose(1, 0, 2)
-        sentinel = np.full((w, 1, 2), 1e6)
+        floor_local = np.full((w, 2 * h + 1, 2), 1e6, np.float32)
+        floor_local[:, :-1, 0] = ((cam_x + t_floor * dx) * descending).T
+        floor_local[:, :-1, 1] = (t_floor * dy).T
         horizontal = np.hypot(dx, dy)
-        rho = np.where(descending, t_floor * horizontal, np.inf)[::-1].T  # (W, 2H), nearest first
+        rho = np.full((w, 2 * h + 1), np.inf)
+        rho[:, :-1] = np.where(descending, t_floor * horizontal, np.inf).T
+        centres = slice(-1, None, -2)  # the pixel centres' rows, top row first
+        is_body = np.zeros((h, w), bool)
+        if cam_h > robot.body_height_m:
+            down = descending[centres]
+            t_body = (cam_h - robot.body_height_m) / -dz[centres][down]
+            is_body[down] = np.hypot(cam_x + t_body * dx[centres][down], t_body * dy[centres][down]) <= robot.body_radius_m
         self.geometry = Geometry(
-            floor_local=np.ascontiguousarray(np.concatenate([columns, sentinel], axis=1), dtype=np.float32),  # (W, 2H+1, 2)
-            is_body=is_body[0::2],
-            rising=~descending[0::2],
-            floor_rho=np.concatenate([rho, np.full((w, 1), np.inf)], axis=1),
-            rising_slope=(dz / horizontal)[0::2],
+            floor_local=floor_local,  # (W, 2H+1, 2)
+            is_body=is_body,
+            rising=~descending[centres],
+            any_rising=np.bool_((~descending[centres]).any()),
+            floor_rho=rho,
+            rising_slope=(dz / horizontal)[centres],
             wall_top=np.float64(track.config.wall_height_m - cam_h),
         )
         self.sample_index = np.arange(2 * h + 1, dtype=np.int16)
@@ -123,12 +133,17 @@ class Camera:
         np.copyto(samples, WALL, where=self.sample_index >= first_wall[..., None])
         out = samples[:, :, -2::-2].transpose(0, 2, 1).copy()  # pixel centres, image order: (N, H, W)
         np.copyto(out, BODY, where=g.is_body)
-        if g.rising.any():
-            nearest_wall = np.where(blocked, g.floor_rho, np.inf).min(axis=2)  # (N, W)
-            rising_z = nearest_wall[:, None, :] * g.rising_slope
-            sky = g.rising & ~(rising_z < np.reshape(g.wall_top, (-1, 1, 1)))
-            out[sky] = SKY
-            out[g.rising & ~sky] = WALL
+        if g.any_rising.any():
+            # only the robots whose cameras see over the horizon, where mounts differ
+            robots = np.flatnonzero(g.any_rising) if g.any_rising.ndim else slice(None)
+            mount = g.take(robots) if g.any_rising.ndim else g
+            nearest_wall = np.where(blocked[robots], mount.floor_rho, np.inf).min(axis=2)  # (n, W)
+            rising_z = nearest_wall[:, None, :] * mount.rising_slope
+            sky = mount.rising & ~(rising_z < np.reshape(mount.wall_top, (-1, 1, 1)))
+            seen = out[robots]
+            seen[sky] = SKY
+            seen[mount.rising & ~sky] = WALL
+            out[robots] = seen
         return out
 
 
@@ -139,6 +154,7 @@ class Geometry:
     floor_local: np.ndarray  # (W, 2H+1, 2) float32 floor points, column by column, nearest first
     is_body: np.ndarray  # (H, W) pixels that see the robot's own body
     rising: np.ndarray  # (H, W) rays that never meet the floor
+    any_rising: np.ndarray  # () whether any ray rises
     floor_rho: np.ndarray  # (W, 2H+1) horizontal distance to each floor point
     rising_slope: np.ndarray  # (H, W) rise per metre of the rising rays
     wall_top: np.ndarray  # the walls' top above the camera, m
@@ -209,8 +225,9 @@ class CameraRig:
         for camera, view in zip(self.cameras, self._views(poses, robots)):
             if self.palettes is None:
                 rgb = np.take(self.palette, view, axis=0)
-            else:  # each robot's classes index its own palette
-                rgb = np.take(self.palettes.reshape(-1, 3), view + (robots * NUM_CLASSES).astype(np.intp)[:, None, None], axis=0)
+            else:  # each robot's classes index its own palette (in the narrowest integers that hold the index: numpy takes them fastest)
+                offsets = (robots * NUM_CLASSES).astype(np.min_scalar_type(self.num_robots * NUM_CLASSES - 1))
+                rgb = np.take(self.palettes.reshape(-1, 3), view + offsets[:, None, None], axis=0)
             size = (camera.config.width, camera.config.height)
             if camera.config.capture_size != size:
                 rgb = np.stack([cv2.resize(one, size, interpolation=cv2.INTER_AREA) for one in rgb])

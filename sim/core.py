@@ -18,7 +18,7 @@ from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels,
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
-from sim.randomization import Conditions, ImageEffects, draw, exposed, moved_camera
+from sim.randomization import BLUR_MIN_PX, STRENGTHS, Conditions, ImageEffects, draw, exposed, moved_camera
 from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
@@ -76,13 +76,17 @@ class Simulation:
         self.fixed_conditions: Conditions | None = None  # every episode in these instead (robustness tests)
         self.conditions = [Conditions() for _ in range(num_robots)]
         self._condition_rngs: list[np.random.Generator | None] = [None] * num_robots
-        self._effects = ImageEffects(config.image_shape)
+        self._effects = ImageEffects(config.image_shape, num_robots)
         self._wheel_gain, self._wheel_bias = np.ones((num_robots, 2)), np.zeros((num_robots, 2))
+        # what each robot's conditions ask of every step, as arrays, so that a step reads them
+        # without a loop over the robots; the configured sensor noise comes on top
+        noise = config.noise
+        self._strengths = np.zeros(num_robots, STRENGTHS)
+        self._strengths["pixel_noise"], self._strengths["range_noise_m"] = noise.pixel_std, noise.range_std_m
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
         self._last_images = np.zeros((num_robots, *config.image_shape), np.uint8)
         self._has_last_image = np.zeros(num_robots, bool)
-        noise = config.noise
-        self._uses = {"wheels": False, "frames": noise.pixel_std > 0, "repeats": False, "ranges": noise.range_std_m > 0}
+        self._uses = self._what_steps_use()
         self.range_angles = self.range_sensors.angles
         self.track_index = np.zeros(num_robots, np.intp)
         self.progress = np.zeros(num_robots)  # metres along the road since the episode began
@@ -165,14 +169,11 @@ class Simulation:
         """Robot ``i`` drives in ``conditions`` from now on (a robustness test sets them itself)."""
         self.conditions[i] = conditions
         self._wheel_gain[i], self._wheel_bias[i] = conditions.wheel_gain, conditions.wheel_bias_m_s
-        # what any robot's conditions ask of each step, so that the clean world pays nothing for them
-        every = self.conditions
-        self._uses = {
-            "wheels": bool((self._wheel_gain != 1).any() or (self._wheel_bias != 0).any()),
-            "frames": any(c.noise_std > 0 or c.vignette > 0 or c.blur_px > 0.05 for c in every) or self.config.noise.pixel_std > 0,
-            "repeats": any(c.frame_repeat > 0 for c in every),
-            "ranges": any(c.range_noise_m > 0 or c.range_dropout > 0 for c in every) or self.config.noise.range_std_m > 0,
-        }
+        noise = self.config.noise
+        self._strengths[i] = (conditions.noise_std + noise.pixel_std, conditions.vignette, conditions.blur_px, conditions.frame_repeat,
+                              conditions.range_noise_m + noise.range_std_m, conditions.range_dropout, conditions.action_delay_steps)  # fmt: skip
+        self._uses = self._what_steps_use()
+        self._effects.set_vignette(i, conditions.vignette)
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
         if conditions.colour_shift.size or conditions.texture or conditions.exposure or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
@@ -183,20 +184,31 @@ class Simulation:
             grown[:, : self._commands.shape[1]] = self._commands
             self._commands = grown
 
+    def _what_steps_use(self) -> dict[str, bool]:
+        """Which of a step's randomised parts any robot needs, so that the clean world pays nothing for them."""
+        s = self._strengths
+        return {
+            "wheels": bool((self._wheel_gain != 1).any() or (self._wheel_bias != 0).any()),
+            "frames": bool((s["pixel_noise"] > 0).any() or (s["vignette"] > 0).any() or (s["blur_px"] > BLUR_MIN_PX).any()),
+            "repeats": bool((s["frame_repeat"] > 0).any()),
+            "ranges": bool((s["range_noise_m"] > 0).any() or (s["range_dropout"] > 0).any()),
+        }
+
     def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
         """(len(robots), count) metres from the body's edge to the nearest wall along each sensor."""
         ranges = self.range_sensors.read(self.poses()[robots])
         cfg = self.config.ranges
         if not self._uses["ranges"]:
             return ranges
-        for k, i in enumerate(robots):
-            c = self.conditions[i]
-            std = self.config.noise.range_std_m + c.range_noise_m
+        strengths = self._strengths[robots]
+        noise, dropped = np.zeros_like(ranges), np.zeros(ranges.shape, bool)
+        for k, (i, std, dropout) in enumerate(zip(robots.tolist(), strengths["range_noise_m"].tolist(), strengths["range_dropout"].tolist())):
             if std > 0:
-                ranges[k] = np.maximum(ranges[k] + rngs[i].normal(0.0, std, cfg.count), cfg.min_m)  # inf stays inf
-            if c.range_dropout > 0:
-                ranges[k, rngs[i].random(cfg.count) < c.range_dropout] = np.inf
-        ranges[ranges > cfg.max_m] = np.inf
+                noise[k] = rngs[i].normal(0.0, std, cfg.count)
+            if dropout > 0:
+                dropped[k] = rngs[i].random(cfg.count) < dropout
+        ranges = np.maximum(ranges + noise, cfg.min_m)  # inf stays inf
+        ranges[dropped | (ranges > cfg.max_m)] = np.inf
         return ranges
 
     def step(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:
@@ -214,9 +226,9 @@ class Simulation:
             raise ValueError(f"a twist must be finite, got linear {v.tolist()}, angular {w.tolist()}")
         backward = is_backward(v)
         if self._commands.shape[1] > 1:  # action delay: robot i executes the command of delay_i periods ago
-            self._commands = np.roll(self._commands, 1, axis=1)
+            self._commands[:, 1:] = self._commands[:, :-1]
             self._commands[:, 0, 0], self._commands[:, 0, 1] = v, w
-            delays = np.array([c.action_delay_steps for c in self.conditions])
+            delays = self._strengths["action_delay"]
             v, w = self._commands[np.arange(self.num_robots), delays].T
         left, right = twist_to_wheels(v, w, cfg.drive)
         limited = wheels_to_twist(left, right, cfg.drive)
@@ -304,11 +316,12 @@ class Simulation:
         poses = self.poses()[robots]
         images = self.cameras.render(poses, robots)
         if self._uses["frames"]:
-            self._effects(images, [self.conditions[i] for i in robots.tolist()], [rngs[i] for i in robots.tolist()], self.config.noise.pixel_std)
+            self._effects(images, robots, self._strengths[robots], [rngs[i] for i in robots.tolist()])
         if self._uses["repeats"]:
-            for k, i in enumerate(robots.tolist()):
-                c = self.conditions[i]
-                if c.frame_repeat > 0 and self._has_last_image[i] and rngs[i].random() < c.frame_repeat:
+            repeat = self._strengths["frame_repeat"][robots]
+            for k in np.flatnonzero((repeat > 0) & self._has_last_image[robots]).tolist():
+                i = int(robots[k])
+                if rngs[i].random() < repeat[k]:
                     images[k] = self._last_images[i]  # a dropped frame: the robot gets the previous one again
         self._last_images[robots] = images
         self._has_last_image[robots] = True

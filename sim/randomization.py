@@ -137,41 +137,56 @@ def _noise_bank(size: int) -> np.ndarray:
     return bank
 
 
-class ImageEffects:
-    """What the lens and the sensor do to a whole frame: vignette, blur and noise, applied to
-    a rendered (H, W, 3) uint8 image."""
+# A robot's per-step strengths, (N,) arrays of one record per robot: what ImageEffects, the
+# range sensors, the frame repeats and the action delay read at each step.
+STRENGTHS = np.dtype([("pixel_noise", "f8"), ("vignette", "f8"), ("blur_px", "f8"), ("frame_repeat", "f8"),
+                      ("range_noise_m", "f8"), ("range_dropout", "f8"), ("action_delay", "i8")])  # fmt: skip
+BLUR_MIN_PX = 0.05  # a blur narrower than this leaves the image as it is
 
-    def __init__(self, shape: tuple[int, int, int]):
+
+class ImageEffects:
+    """What the lens and the sensor do to whole frames, robot by robot: vignette, blur and noise,
+    applied to rendered (H, W, 3) uint8 images; each robot's vignette is set with its conditions."""
+
+    def __init__(self, shape: tuple[int, int, int], num_robots: int):
         h, w = shape[:2]
         yy, xx = np.mgrid[0:h, 0:w]
         radius2 = ((xx + 0.5 - w / 2) / (w / 2)) ** 2 + ((yy + 0.5 - h / 2) / (h / 2)) ** 2
         self.corner_falloff = (radius2 / 2.0).astype(np.float32)[..., None]  # 0 at the centre, 1 in the corners
+        # each robot's vignette as a gain per pixel and channel: one flat multiply per frame
+        self.gains = np.ones((num_robots, *shape), np.float32)
         # Each frame's noise is a window of one fixed gaussian sequence at a random offset: one
         # draw per frame instead of one per pixel, and no two frames alike.
         self.frame_size = h * w * shape[2]
         self.noise_bank = _noise_bank(max(1 << 20, 64 * self.frame_size))
 
-    def __call__(self, images: np.ndarray, conditions: list[Conditions], rngs: list[np.random.Generator], extra_noise_std: float = 0.0) -> None:
-        """Apply each robot's effects to its image in ``images`` (N, H, W, 3) uint8, in place;
-        robot k's noise comes from ``rngs[k]``."""
-        noise = np.array([c.noise_std for c in conditions]) + extra_noise_std
-        vignette = np.array([c.vignette for c in conditions], np.float32)
-        blur = np.array([c.blur_px for c in conditions])
-        changed = (noise > 0) | (vignette > 0) | (blur > 0.05)
+    def set_vignette(self, robot: int, strength: float) -> None:
+        self.gains[robot] = 1.0 - np.float32(strength) * self.corner_falloff
+
+    def __call__(self, images: np.ndarray, robots: np.ndarray, strengths: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """Apply the effects of robots ``robots`` to their images ``images`` (len(robots), H, W, 3)
+        uint8, in place, at their ``strengths`` (of STRENGTHS); image k's noise comes from ``rngs[k]``."""
+        noise, vignette, blur = strengths["pixel_noise"], strengths["vignette"], strengths["blur_px"]
+        changed = (noise > 0) | (vignette > 0) | (blur > BLUR_MIN_PX)
         if not changed.any():
             return
         which = np.flatnonzero(changed)
-        out = images[which].astype(np.float32)
-        out *= 1.0 - vignette[which, None, None, None] * self.corner_falloff
-        for k, i in enumerate(which):
-            if blur[i] > 0.05:
-                out[k] = cv2.GaussianBlur(out[k], (0, 0), blur[i], borderType=cv2.BORDER_REPLICATE)
+        every = len(which) == len(images)  # the usual case: no copies in and out of a subset
+        out = images.astype(np.float32) if every else images[which].astype(np.float32)
+        if vignette.any():
+            out *= self.gains if every and len(robots) == len(self.gains) else self.gains[robots[which]]
+        for k, i in enumerate(which.tolist()):
+            if blur[i] > BLUR_MIN_PX:
+                cv2.GaussianBlur(out[k], (0, 0), blur[i], dst=out[k], borderType=cv2.BORDER_REPLICATE)
             if noise[i] > 0:
                 start = int(rngs[i].integers(len(self.noise_bank) - self.frame_size))
                 out[k] += np.float32(noise[i]) * self.noise_bank[start : start + self.frame_size].reshape(out.shape[1:])
         np.clip(out, 0.0, 255.0, out=out)
         out += 0.5  # rounds to the nearest level as it is cast
-        images[which] = out.astype(np.uint8)
+        if every:
+            images[...] = out
+        else:
+            images[which] = out
 
 
 # The robust preset's ranges: at least as wide as gym-duckietown's, donkeycar's and Tobin et
