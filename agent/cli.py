@@ -477,8 +477,8 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
     options = _ray_options(args)
     stop = _stop_for_engine(args.engine)
-    runs = reproduce(args.budget, args.jobs, args.out, device=args.device, show_progress=not args.quiet, should_stop=stop.is_set,
-                     preset_name=args.preset, methods=tuple(args.methods), engine=args.engine, ray_options=options)  # fmt: skip
+    runs = reproduce(args.budget, args.jobs, args.out, seeds=tuple(dict.fromkeys(args.seeds)), device=args.device, show_progress=not args.quiet,
+                     should_stop=stop.is_set, preset_name=args.preset, methods=tuple(args.methods), engine=args.engine, ray_options=options)  # fmt: skip
     if stop.is_set():
         print("dqnbot reproduce: stopped; each run saved a checkpoint: the same command resumes them", file=sys.stderr)
         return
@@ -648,7 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_session_arguments(p)
     p.set_defaults(func=cmd_train)
 
-    from agent.reproduce import DEFAULT_METHODS, METHODS
+    from agent.reproduce import DEFAULT_METHODS, METHODS, SEEDS
 
     p = command("reproduce", help="the paper's comparison: 5 seeds x {original, best-target}, paper preset (or another), in parallel")
     p.add_argument("--budget", choices=("smoke", "short", "medium", "full"), default="short",
@@ -658,6 +658,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(DEFAULT_METHODS), metavar="METHOD",
                    help="original, best-target (the paper's rule, on the score), best-target-progress (the rule on metres along the road); "
                    "default: original best-target")  # fmt: skip
+    p.add_argument("--seeds", type=at_least(0), nargs="+", default=list(SEEDS), metavar="SEED",
+                   help="the seeds each method runs (default 0 1 2 3 4): a comparison spread over sittings can run a seed's methods side by side")  # fmt: skip
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
     add_engine_arguments(p)
     p.set_defaults(func=cmd_reproduce)

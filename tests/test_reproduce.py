@@ -107,6 +107,8 @@ def test_any_preset_and_the_progress_watching_method(tmp_path):
         reproduce("smoke", 1, out, seeds=(0,), show_progress=False)
     with pytest.raises(Exception, match="--methods must name some of"):
         reproduce("smoke", 1, tmp_path / "other", methods=("best-ever",))
+    _run("reproduce", "--budget", "smoke", "--preset", "fast", "--methods", "original", "--seeds", "3", "--out", str(out), "--quiet")
+    assert sorted(p.name for p in (out / "original").iterdir() if p.is_dir()) == ["seed0", "seed3"]  # the one seed asked for, beside the earlier one
 
 
 def _rows(progress):
