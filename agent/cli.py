@@ -659,7 +659,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="original, best-target (the paper's rule, on the score), best-target-progress (the rule on metres along the road); "
                    "default: original best-target")  # fmt: skip
     p.add_argument("--seeds", type=at_least(0), nargs="+", default=list(SEEDS), metavar="SEED",
-                   help="the seeds each method runs (default 0 1 2 3 4): a comparison spread over sittings can run a seed's methods side by side")  # fmt: skip
+                   help=f"the seeds each method runs (default {' '.join(map(str, SEEDS))}): a comparison spread over sittings can run a seed's methods side by side")  # fmt: skip
     p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
     add_engine_arguments(p)
     p.set_defaults(func=cmd_reproduce)

@@ -133,18 +133,24 @@ class Camera:
         np.copyto(samples, WALL, where=self.sample_index >= first_wall[..., None])
         out = samples[:, :, -2::-2].transpose(0, 2, 1).copy()  # pixel centres, image order: (N, H, W)
         np.copyto(out, BODY, where=g.is_body)
-        if g.any_rising.any():
-            # only the robots whose cameras see over the horizon, where mounts differ
-            robots = np.flatnonzero(g.any_rising) if g.any_rising.ndim else slice(None)
-            mount = g.take(robots) if g.any_rising.ndim else g
-            nearest_wall = np.where(blocked[robots], mount.floor_rho, np.inf).min(axis=2)  # (n, W)
-            rising_z = nearest_wall[:, None, :] * mount.rising_slope
-            sky = mount.rising & ~(rising_z < np.reshape(mount.wall_top, (-1, 1, 1)))
-            seen = out[robots]
-            seen[sky] = SKY
-            seen[mount.rising & ~sky] = WALL
-            out[robots] = seen
+        if g.any_rising.ndim:  # mounts differ: only the robots whose cameras see over the horizon
+            robots = np.flatnonzero(g.any_rising)
+            if len(robots):
+                seen = out[robots]
+                self._paint_over_the_horizon(seen, blocked[robots], g.take(robots))
+                out[robots] = seen
+        elif g.any_rising:
+            self._paint_over_the_horizon(out, blocked, g)
         return out
+
+    @staticmethod
+    def _paint_over_the_horizon(out: np.ndarray, blocked: np.ndarray, g: Geometry) -> None:
+        """A rising ray sees sky if it clears the walls' top above the nearest wall of its column, else wall."""
+        nearest_wall = np.where(blocked, g.floor_rho, np.inf).min(axis=2)  # (N, W)
+        rising_z = nearest_wall[:, None, :] * g.rising_slope
+        sky = g.rising & ~(rising_z < np.reshape(g.wall_top, (-1, 1, 1)))
+        out[sky] = SKY
+        out[g.rising & ~sky] = WALL
 
 
 @dataclass
