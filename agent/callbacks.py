@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 EVAL_COLUMNS = [
     "evaluation", "env_steps", "updates", "wall_s", "score", "paper_score", "collisions_per_1000", "far_fraction",
-    "progress_m", "laps", "backward_fraction", "epsilon", "best_score", "decision",
+    "progress_m", "laps", "backward_fraction", "driving_far_fraction", "epsilon", "best_score", "decision",
 ]  # fmt: skip
 
 

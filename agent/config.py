@@ -40,14 +40,16 @@ class BestTargetConfig:
     ``best-fraction``: an evaluation collapses when its ``metric`` is below the best so far minus
     ``(1 - ratio) * |best|``, i.e. below ``ratio * best`` for a positive best. ``previous-fraction``
     compares with the previous evaluation instead of the best. ``metric`` is the evaluation's
-    score as trained (the paper's choice), its paper score (no progress payment) or its metres
-    along the road (``progress_m``); the best network kept, and best.pt, are the best by it.
+    score as trained (the paper's choice), its paper score (no progress payment), its metres
+    along the road (``progress_m``) or its far steps while driving (``driving_far_fraction``:
+    each episode's far fraction where it drives by the bar, 0 where it does not, averaged); the
+    best network kept, and best.pt, are the best by it.
     """
 
     rule: Literal["best-fraction", "previous-fraction"] = "best-fraction"
     ratio: float = 0.3
     restore_online: bool = False
-    metric: Literal["score", "paper_score", "progress_m"] = "score"
+    metric: Literal["score", "paper_score", "progress_m", "driving_far_fraction"] = "score"
 
     def validate(self, path: str) -> None:
         check(0.0 < self.ratio < 1.0, f"{path}.ratio", f"must be in (0, 1), got {self.ratio}")
@@ -169,8 +171,9 @@ def _robust() -> dict[str, Any]:
     hang on where exactly the road lies in the image, which the camera's mount moves;
     three-step returns, which carry the cost of a drift towards a wall back to the steering that
     began it. Evaluations score the full ranges in ten 500-step episodes, ten draws of the
-    conditions; one below 0.6 of the best (a robot rocking in place keeps about half of a
-    driving one's score) restores the best target network."""
+    conditions, by their far steps while driving (``driving_far_fraction``): what a network in a
+    hard world falls short of is far steps, not metres, and a network that rocks in place scores
+    nothing by it. One below 0.6 of the best restores the best target network."""
     from robot_bridge.tomlconfig import merge
     from sim.randomization import ROBUST_RANGES
 
@@ -186,7 +189,7 @@ def _robust() -> dict[str, Any]:
                 "randomization": ROBUST_RANGES,
                 "track": {"random_fraction": 0.5},
             },
-            "dqn": {"n_step": 3, "augment_shift_px": 2, "best_target": {"ratio": 0.6}},
+            "dqn": {"n_step": 3, "augment_shift_px": 2, "best_target": {"ratio": 0.6, "metric": "driving_far_fraction"}},
             "evaluation": {"episode_steps": 500},
         },
     )

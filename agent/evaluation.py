@@ -16,6 +16,7 @@ import numpy as np
 # What "drives" means for one evaluation: the robustness suite, the learning benches and the
 # comparison of methods all judge by it.
 BAR = {"progress_m": 50.0, "far_fraction": 0.90, "collisions_per_1000": 2.0}
+BAR_STEPS = 5000  # the paper's evaluation, over which the bar's 50 m are driven
 
 
 def drives(evaluation) -> bool:
@@ -46,6 +47,9 @@ class EvalMetrics:
     progress_m: float  # signed metres along the centre line, summed over episodes
     laps: float  # progress over each episode's track length, summed
     backward_fraction: float
+    # each episode's far fraction where it drives by the bar's progress rate and collisions, 0
+    # where it does not, averaged over episodes: the bar's far steps, counted only while driving
+    driving_far_fraction: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -64,6 +68,24 @@ class Tally:
     def __init__(self) -> None:
         self.steps = self.collisions = self.far = self.backward = 0
         self.score = self.paper_score = self.progress_m = self.laps = 0.0
+        self.episodes, self.driving_far = 0, 0.0  # episodes ended, and the sum of their driving far fractions
+        self._episode_start = (0, 0, 0, 0.0)  # steps, collisions, far steps and progress when the episode began
+
+    def _episode_driving_far(self) -> float | None:
+        """The episode since the last ``end_episode``: its far fraction if it drives, else 0 (None if empty)."""
+        steps, collisions, far, progress_m = (now - then for now, then in zip(
+            (self.steps, self.collisions, self.far, self.progress_m), self._episode_start))  # fmt: skip
+        if steps == 0:
+            return None
+        driving = progress_m >= BAR["progress_m"] * steps / BAR_STEPS and 1000.0 * collisions / steps <= BAR["collisions_per_1000"]
+        return far / steps if driving else 0.0
+
+    def end_episode(self) -> None:
+        value = self._episode_driving_far()
+        if value is not None:
+            self.episodes += 1
+            self.driving_far += value
+        self._episode_start = (self.steps, self.collisions, self.far, self.progress_m)
 
     def add(self, reward: float, info: Mapping, track_length: float | None) -> None:
         """A step: its reward and the env's info (``paper_reward``, ``collision``, ``far``,
@@ -79,11 +101,15 @@ class Tally:
             self.laps += float(info["progress_delta"]) / track_length  # roads may change between episodes
 
     def metrics(self) -> EvalMetrics:
+        """The drive so far; an episode still running counts as one."""
         steps = max(self.steps, 1)
+        open_episode = self._episode_driving_far()
+        episodes = self.episodes + (open_episode is not None)
+        driving_far = self.driving_far + (open_episode or 0.0)
         return EvalMetrics(
             steps=self.steps, score=self.score, paper_score=self.paper_score, collisions=self.collisions,
             collisions_per_1000=1000.0 * self.collisions / steps, far_fraction=self.far / steps, progress_m=self.progress_m,
-            laps=self.laps, backward_fraction=self.backward / steps,
+            laps=self.laps, backward_fraction=self.backward / steps, driving_far_fraction=driving_far / max(episodes, 1),
         )  # fmt: skip
 
 
@@ -105,6 +131,7 @@ def evaluate(env, policy: Policy, steps: int, seed: int | None = None, progress:
         if on_step is not None:
             on_step(info)
         if terminated or truncated:
+            tally.end_episode()
             ended += 1
             if episodes is not None and ended >= episodes:
                 break

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agent import robustness
-from agent.evaluation import EvalMetrics, drives
+from agent.evaluation import EvalMetrics, Tally, drives
 from test_runtime import MODEL
 
 
@@ -21,6 +21,28 @@ def test_the_bar_needs_progress_far_steps_and_few_collisions():
     assert not drives(_metrics(collisions_per_1000=2.5))
     row = {key: str(value) for key, value in _metrics().as_dict().items()}  # a row of evals.csv
     assert drives(row) and not drives({**row, "far_fraction": "0.8"})
+
+
+def _step(far: bool, progress_m: float, collision: bool = False) -> dict:
+    return {"paper_reward": 0.0, "collision": collision, "far": far, "backward": False, "progress_delta": progress_m}
+
+
+def test_far_steps_while_driving_count_only_the_episodes_that_drive_by_the_bar():
+    tally = Tally()
+    for step in range(500):  # drives 25 m, 80 % far
+        tally.add(0.0, _step(far=step % 5 != 0, progress_m=0.05), None)
+    tally.end_episode()
+    for _ in range(500):  # rocks in place, always far: nothing
+        tally.add(0.0, _step(far=True, progress_m=0.001), None)
+    tally.end_episode()
+    for step in range(100):  # drives well, then hits a wall: 10 collisions per 1,000 steps
+        tally.add(0.0, _step(far=True, progress_m=0.05, collision=step == 99), None)
+    tally.end_episode()
+    assert tally.metrics().driving_far_fraction == pytest.approx(0.8 / 3)
+    for _ in range(250):  # still driving when the evaluation ends: it counts as an episode
+        tally.add(0.0, _step(far=True, progress_m=0.02), None)
+    assert tally.metrics().driving_far_fraction == pytest.approx(1.8 / 4)
+    assert tally.metrics().far_fraction == pytest.approx((400 + 500 + 100 + 250) / 1350)
 
 
 def test_the_standard_suite_has_at_least_25_named_conditions_in_every_group_that_build():
