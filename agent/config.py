@@ -101,15 +101,19 @@ class EvaluationConfig:
     """The paper's test run: every ``interval`` learning updates, ``steps`` steps on its own env.
 
     ``episode_steps`` cuts its episodes shorter than the simulator's ``max_episode_steps`` (0:
-    as long), so that one run meets more starts and, in a randomised world, more conditions."""
+    as long), so that one run meets more starts and, in a randomised world, more conditions;
+    ``chance`` below 1 changes only some of the randomised parameters in each episode, as a
+    real robot differs from the simulator in a few ways rather than in all at once."""
 
     interval: int = 5000
     steps: int = 5000
     epsilon: float = 0.0
     seed: int = 12345
     episode_steps: int = 0
+    chance: float = 1.0  # each randomised parameter drawn in this share of the episodes that training draws it in
 
     def validate(self, path: str) -> None:
+        check(0.0 <= self.chance <= 1.0, f"{path}.chance", f"must be in [0, 1], got {self.chance}")
         check(self.interval >= 1, f"{path}.interval", f"must be at least 1, got {self.interval}")
         check(self.steps >= 1, f"{path}.steps", f"must be at least 1, got {self.steps}")
         check(0.0 <= self.epsilon <= 1.0, f"{path}.epsilon", f"must be in [0, 1], got {self.epsilon}")

@@ -210,6 +210,17 @@ def next_frames(preprocess: Preprocessor, observations: dict, infos: dict, done:
     return current, last
 
 
+def evaluation_env(config: TrainConfig):
+    """The run's evaluation env: the training world, its episodes cut to ``evaluation.episode_steps``
+    and its randomised parameters drawn in ``evaluation.chance`` of the episodes that training draws them in."""
+    from sim import RoadEnv
+
+    randomization = config.sim.randomization
+    randomization = replace(randomization, chance=randomization.chance * config.evaluation.chance)
+    episode_steps = config.evaluation.episode_steps or config.sim.max_episode_steps
+    return RoadEnv(replace(config.sim, max_episode_steps=episode_steps, randomization=randomization))
+
+
 def evaluator(config: TrainConfig):
     """A function that scores a DQN's online network as ``dqnbot eval`` would (the run's
     evaluation env, seed and epsilon), on an env built at its first call."""
@@ -218,10 +229,7 @@ def evaluator(config: TrainConfig):
     def score(agent: DQN):
         nonlocal env
         if env is None:
-            from sim import RoadEnv
-
-            episode_steps = config.evaluation.episode_steps or config.sim.max_episode_steps
-            env = RoadEnv(replace(config.sim, max_episode_steps=episode_steps))
+            env = evaluation_env(config)
         policy = TorchPolicy(config, agent.q_values, config.evaluation.epsilon, seed=config.evaluation.seed)
         return evaluate(env, policy, config.evaluation.steps, seed=config.evaluation.seed)
 

@@ -13,7 +13,7 @@ import torch
 
 from agent import checkpoint
 from agent.config import preset
-from agent.train import RunExists, train
+from agent.train import RunExists, evaluation_env, train
 from robot_bridge.errors import UserError
 
 TINY = {
@@ -63,16 +63,24 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path, kill_at):
 
 
 @pytest.mark.slow
-def test_n_step_returns_and_a_rule_watching_progress_train_end_to_end(tmp_path):
-    overrides = {**TINY, "dqn": {**TINY["dqn"], "n_step": 3, "best_target": {"metric": "progress_m"}}, "evaluation": {**TINY["evaluation"], "episode_steps": 20}}
+@pytest.mark.parametrize("metric", ["progress_m", "driving_far_fraction"])
+def test_n_step_returns_and_a_rule_watching_another_metric_train_end_to_end(tmp_path, metric):
+    overrides = {**TINY, "dqn": {**TINY["dqn"], "n_step": 3, "best_target": {"metric": metric}}, "evaluation": {**TINY["evaluation"], "episode_steps": 20}}
     result = train(preset("fast", overrides), tmp_path / "run", device="cpu", show_progress=False)
     rows = _rows(tmp_path / "run")
-    progress = [float(r["progress_m"]) for r in rows]
+    values = [float(r[metric]) for r in rows]
     best_scores = [float(r["best_score"]) for r in rows]
-    assert best_scores == pytest.approx([max(progress[: i + 1]) for i in range(len(rows))], abs=1e-4)  # the rule's best is in metres
-    assert result.best_score == pytest.approx(max(progress), abs=1e-4)
+    assert best_scores == pytest.approx([max(values[: i + 1]) for i in range(len(rows))], abs=1e-4)  # the rule's best is by that metric
+    assert result.best_score == pytest.approx(max(values), abs=1e-4)
     best = checkpoint.load(tmp_path / "run" / "best.pt")
-    assert best["step"] == int(rows[progress.index(max(progress))]["env_steps"])
+    assert best["step"] == int(rows[values.index(max(values))]["env_steps"])
+
+
+def test_the_evaluation_env_cuts_episodes_and_draws_fewer_changes_when_asked():
+    config = preset("robust", {"evaluation": {"chance": 0.25}})
+    env = evaluation_env(config)
+    assert env.config.max_episode_steps == 500 and env.config.randomization.chance == 0.25
+    assert evaluation_env(preset("robust")).config.randomization == config.sim.randomization  # as training by default
 
 
 @pytest.mark.slow

@@ -109,6 +109,19 @@ def test_a_repeated_frame_is_the_previous_one_and_range_dropouts_read_nothing():
     assert np.isinf(second["range"]).all()
 
 
+def test_range_dropouts_and_repeated_frames_come_at_their_rates():
+    env = RoadEnv(track="oval")
+    env.reset(seed=0)
+    env.sim.set_conditions(0, Conditions(frame_repeat=0.3, range_dropout=0.25, noise_std=5.0))
+    quiet = env.sim.range_sensors.read(env.sim.poses()[:1])[0]
+    rng = np.random.default_rng(0)
+    reads = np.array([env.sim._read_ranges(np.array([0]), [rng])[0] for _ in range(400)])
+    assert 0.22 < np.isinf(reads[:, np.isfinite(quiet)]).mean() < 0.28
+    frames = [env.sim.images([rng]) for _ in range(400)]
+    repeated = np.mean([np.array_equal(a, b) for a, b in zip(frames, frames[1:])])  # the robot stands: a frame matches the one before only when repeated
+    assert 0.25 < repeated < 0.35
+
+
 def test_appearance_colours_texture_and_line_width_are_configuration():
     config = SimConfig(appearance=AppearanceConfig(floor_rgb=(90, 120, 60), line_rgb=(250, 240, 0)))
     image = _view(config=config)
