@@ -113,12 +113,12 @@ class EvaluationConfig:
     chance: float = 1.0  # each randomised parameter drawn in this share of the episodes that training draws it in
 
     def validate(self, path: str) -> None:
-        check(0.0 <= self.chance <= 1.0, f"{path}.chance", f"must be in [0, 1], got {self.chance}")
         check(self.interval >= 1, f"{path}.interval", f"must be at least 1, got {self.interval}")
         check(self.steps >= 1, f"{path}.steps", f"must be at least 1, got {self.steps}")
         check(0.0 <= self.epsilon <= 1.0, f"{path}.epsilon", f"must be in [0, 1], got {self.epsilon}")
         check(self.seed >= 0, f"{path}.seed", f"must be zero or positive, got {self.seed}")
         check(self.episode_steps >= 0, f"{path}.episode_steps", f"must be zero or positive, got {self.episode_steps}")
+        check(0.0 <= self.chance <= 1.0, f"{path}.chance", f"must be in [0, 1], got {self.chance}")
 
 
 @dataclass(frozen=True)

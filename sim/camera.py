@@ -135,22 +135,24 @@ class Camera:
         np.copyto(out, BODY, where=g.is_body)
         if g.any_rising.ndim:  # mounts differ: only the robots whose cameras see over the horizon
             robots = np.flatnonzero(g.any_rising)
-            if len(robots):
+            if len(robots):  # their rays alone: the floor points are not needed here
                 seen = out[robots]
-                self._paint_over_the_horizon(seen, blocked[robots], g.take(robots))
+                self._paint_over_the_horizon(seen, blocked[robots], g.rising[robots], g.floor_rho[robots], g.rising_slope[robots], g.wall_top[robots])
                 out[robots] = seen
         elif g.any_rising:
-            self._paint_over_the_horizon(out, blocked, g)
+            self._paint_over_the_horizon(out, blocked, g.rising, g.floor_rho, g.rising_slope, g.wall_top)
         return out
 
     @staticmethod
-    def _paint_over_the_horizon(out: np.ndarray, blocked: np.ndarray, g: Geometry) -> None:
-        """A rising ray sees sky if it clears the walls' top above the nearest wall of its column, else wall."""
-        nearest_wall = np.where(blocked, g.floor_rho, np.inf).min(axis=2)  # (N, W)
-        rising_z = nearest_wall[:, None, :] * g.rising_slope
-        sky = g.rising & ~(rising_z < np.reshape(g.wall_top, (-1, 1, 1)))
+    def _paint_over_the_horizon(out: np.ndarray, blocked: np.ndarray, rising: np.ndarray, floor_rho: np.ndarray,
+                                rising_slope: np.ndarray, wall_top: np.ndarray) -> None:  # fmt: skip
+        """A rising ray sees sky if it clears the walls' top above the nearest wall of its column, else wall
+        (the rays' fields of Geometry: one mount's, or one per robot of ``out``)."""
+        nearest_wall = np.where(blocked, floor_rho, np.inf).min(axis=2)  # (N, W)
+        rising_z = nearest_wall[:, None, :] * rising_slope
+        sky = rising & ~(rising_z < np.reshape(wall_top, (-1, 1, 1)))
         out[sky] = SKY
-        out[g.rising & ~sky] = WALL
+        out[rising & ~sky] = WALL
 
 
 @dataclass
