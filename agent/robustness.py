@@ -52,6 +52,10 @@ def _c(name: str, group: str, sim: dict | None = None, **fixed) -> Condition:
 
 
 # The suite: each entry changes what one kind of real robot changes; the last group combines them.
+# The "image ..." conditions keep the exposure locked, as the paper's camera does; the "auto
+# exposure" ones run [sim.exposure] as a Raspberry Pi camera does unless told not to, moving
+# half of the way to its target each period.
+AUTO_EXPOSURE = {"exposure": {"speed": 0.5}}
 SUITE: tuple[Condition, ...] = (
     _c("plain figure-8", "reference"),
     _c("image 40 % darker", "lighting", brightness=0.6),
@@ -62,6 +66,9 @@ SUITE: tuple[Condition, ...] = (
     _c("contrast x0.6", "lighting", contrast=0.6),
     _c("contrast x1.4", "lighting", contrast=1.4),
     _c("warm white balance", "lighting", channel_gain=[1.15, 1.0, 0.8]),
+    _c("auto exposure", "lighting", AUTO_EXPOSURE),
+    _c("auto exposure, twice the light", "lighting", AUTO_EXPOSURE, brightness=2.0),
+    _c("auto exposure, a third of the light", "lighting", AUTO_EXPOSURE, brightness=0.33),
     _c("pixel noise 10", "lens", noise_std=10.0),
     _c("blur 1 px", "lens", blur_px=1.0),
     _c("vignette 40 %", "lens", vignette=0.4),

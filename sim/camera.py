@@ -205,9 +205,9 @@ class CameraRig:
             stack.set(robot, shared.geometry if config is None else Camera(config, self.robot, self.track).geometry)
         self.mounted[robot] = cameras is not None
 
-    def paint(self, robot: int, colours: np.ndarray) -> None:
-        """Robot ``robot`` sees in ``colours`` (NUM_CLASSES, 3) from now on."""
-        if self.class_map is None and (colours[TEXTURED_FLOOR:] != colours[FLOOR]).any():  # a floor pattern, from now on
+    def paint(self, robot: int | np.ndarray, colours: np.ndarray) -> None:
+        """Robot ``robot`` sees in ``colours`` (NUM_CLASSES, 3) from now on; or robots (K,) in theirs, (K, NUM_CLASSES, 3)."""
+        if self.class_map is None and (colours[..., TEXTURED_FLOOR:, :] != colours[..., FLOOR : FLOOR + 1, :]).any():  # a floor pattern, from now on
             self.class_map = textured_class_map(self.track, self.appearance)
         if self.palettes is None:
             self.palettes = np.repeat(self.palette[None], self.num_robots, axis=0)

@@ -170,6 +170,27 @@ class AppearanceConfig:
 
 
 @dataclass(frozen=True)
+class ExposureConfig:
+    """The camera's auto exposure, which a Raspberry Pi camera runs unless it is locked: after
+    each frame the exposure moves ``speed`` of the way (of its logarithm) towards the one that
+    brings the frame's mean luma to ``target_gray``, within ``min_gain``..``max_gain`` of the
+    nominal exposure. A frame of dark walls is exposed longer than one of bright floor, and
+    more light is met with a shorter exposure, until the limits. ``speed = 0`` locks the
+    exposure at the nominal one, as in the paper's world; each episode starts at it."""
+
+    speed: float = 0.0
+    target_gray: float = 100.0  # the paper's world averages about 100 while the robot drives
+    min_gain: float = 0.125
+    max_gain: float = 8.0
+
+    def validate(self, path: str) -> None:
+        check(0.0 <= self.speed <= 1.0, f"{path}.speed", f"must be in [0, 1] (0: exposure locked), got {self.speed}")
+        check(0.0 < self.target_gray < 255.0, f"{path}.target_gray", f"must be a gray level in (0, 255), got {self.target_gray}")
+        check(0.0 < self.min_gain <= 1.0 <= self.max_gain, f"{path}.min_gain",
+              f"the gain limits must hold the nominal exposure: 0 < min_gain <= 1 <= max_gain, got {self.min_gain}, {self.max_gain}")  # fmt: skip
+
+
+@dataclass(frozen=True)
 class RewardConfig:
     """The paper's reward, plus an optional payment per metre of progress along the road."""
 
@@ -218,6 +239,7 @@ class RandomizationConfig:
     contrast: tuple[float, float] = (1.0, 1.0)  # gain on each pixel's distance from mid-gray
     gamma: tuple[float, float] = (1.0, 1.0)  # out = 255 (in / 255) ** gamma
     channel_gain: tuple[float, float] = (1.0, 1.0)  # each of R, G, B on its own: white balance
+    exposure_speed: tuple[float, float] = (0.0, 0.0)  # added to [sim.exposure] speed (0: locked), within [0, 1]
     noise_std: tuple[float, float] = (0.0, 0.0)  # gray levels; fresh noise every frame
     blur_px: tuple[float, float] = (0.0, 0.0)  # gaussian sigma in observation pixels
     vignette: tuple[float, float] = (0.0, 0.0)  # fraction of light lost in the image's corners
@@ -243,7 +265,7 @@ class RandomizationConfig:
 
     LIMITS = {  # what each range may span: beyond, the simulated robot would be a different robot
         "brightness": (0.05, 10.0), "contrast": (0.0, 5.0), "gamma": (0.1, 10.0), "channel_gain": (0.0, 5.0),
-        "noise_std": (0.0, 128.0), "blur_px": (0.0, 10.0), "vignette": (0.0, 1.0), "colour_shift": (0.0, 255.0),
+        "exposure_speed": (0.0, 1.0), "noise_std": (0.0, 128.0), "blur_px": (0.0, 10.0), "vignette": (0.0, 1.0), "colour_shift": (0.0, 255.0),
         "texture": (0.0, 128.0), "camera_height_m": (-1.0, 1.0), "camera_forward_m": (-0.5, 0.5),
         "camera_pitch_deg": (-60.0, 60.0), "camera_yaw_deg": (-90.0, 90.0), "camera_roll_deg": (-45.0, 45.0),
         "hfov_scale": (0.2, 2.0), "wheel_gain": (0.0, 3.0), "wheel_bias_m_s": (-0.5, 0.5),
@@ -291,6 +313,7 @@ class SimConfig:
     ranges: RangeConfig = field(default_factory=RangeConfig)
     cameras: tuple[CameraConfig, ...] = (CameraConfig(),)
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    exposure: ExposureConfig = field(default_factory=ExposureConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)

@@ -18,10 +18,13 @@ from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels,
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
-from sim.randomization import BLUR_MIN_PX, STRENGTHS, Conditions, ImageEffects, draw, exposed, moved_camera
+from sim.randomization import BLUR_MIN_PX, STRENGTHS, Conditions, ImageEffects, draw, expose, exposed, moved_camera
 from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
+
+
+LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601, as the observation's gray
 
 
 @dataclass
@@ -84,6 +87,12 @@ class Simulation:
         self._strengths = np.zeros(num_robots, STRENGTHS)
         self._strengths["pixel_noise"], self._strengths["range_noise_m"] = noise.pixel_std, noise.range_std_m
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
+        # Auto exposure (config.exposure): each robot's gain on the nominal exposure, its speed, and
+        # its palette before the camera's response, which the gain changes every frame
+        self._exposure_gain = np.ones(num_robots)
+        self._exposure_speed = np.full(num_robots, config.exposure.speed)
+        self._scene_colours = np.repeat(palette(config.appearance)[None], num_robots, axis=0)
+        self._response = np.ones(num_robots, [("light", "f8", 3), ("contrast", "f8"), ("gamma", "f8")])
         self._last_images = np.zeros((num_robots, *config.image_shape), np.uint8)
         self._has_last_image = np.zeros(num_robots, bool)
         self._uses = self._what_steps_use()
@@ -145,6 +154,8 @@ class Simulation:
         self.episode_steps[i] = 0
         self._commands[i] = 0.0
         self._has_last_image[i] = False
+        cfg = self.config.exposure  # an auto exposure starts the episode settled for the light, a locked one at the nominal exposure
+        self._exposure_gain[i] = np.clip(1.0 / self.conditions[i].brightness, cfg.min_gain, cfg.max_gain) if self._exposure_speed[i] > 0 else 1.0
         self.ranges[i] = self._read_ranges(np.array([i]), {i: rng})[0]
 
     def _episode_rng(self, i: int, rng: np.random.Generator, seed: int | None) -> np.random.Generator:
@@ -172,12 +183,15 @@ class Simulation:
         noise = self.config.noise
         self._strengths[i] = (conditions.noise_std + noise.pixel_std, conditions.vignette, conditions.blur_px, conditions.frame_repeat,
                               conditions.range_noise_m + noise.range_std_m, conditions.range_dropout, conditions.action_delay_steps)  # fmt: skip
+        self._exposure_speed[i] = min(1.0, self.config.exposure.speed + conditions.exposure_speed)
         self._uses = self._what_steps_use()
         self._effects.set_vignette(i, conditions.vignette)
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
-        if conditions.colour_shift.size or conditions.texture or conditions.exposure or self.cameras.palettes is not None:
+        if conditions.colour_shift.size or conditions.texture or conditions.exposure or self._exposure_speed[i] > 0 or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
             colours = palette(self.config.appearance, self.config.appearance.texture + conditions.texture, shift)
+            self._scene_colours[i] = colours
+            self._response[i] = (conditions.brightness * conditions.channel_gain, conditions.contrast, conditions.gamma)
             self.cameras.paint(i, exposed(colours, conditions))
         if conditions.action_delay_steps >= self._commands.shape[1]:
             grown = np.zeros((self.num_robots, conditions.action_delay_steps + 1, 2))
@@ -192,6 +206,7 @@ class Simulation:
             "frames": bool((s["pixel_noise"] > 0).any() or (s["vignette"] > 0).any() or (s["blur_px"] > BLUR_MIN_PX).any()),
             "repeats": bool((s["frame_repeat"] > 0).any()),
             "ranges": bool((s["range_noise_m"] > 0).any() or (s["range_dropout"] > 0).any()),
+            "exposure": bool((self._exposure_speed > 0).any()),
         }
 
     def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
@@ -274,6 +289,7 @@ class Simulation:
             "commands": self._commands.copy(),
             "last_images": self._last_images.copy(),
             "has_last_image": self._has_last_image.copy(),
+            "exposure_gain": self._exposure_gain.copy(),
             "track": dataclasses.asdict(self.track.config),
         }
 
@@ -299,6 +315,7 @@ class Simulation:
             self._commands = np.array(snapshot["commands"], dtype=np.float64)
             self._last_images = np.array(snapshot["last_images"], dtype=np.uint8)
             self._has_last_image = np.array(snapshot["has_last_image"], dtype=bool)
+            self._exposure_gain = np.array(snapshot.get("exposure_gain", np.ones(self.num_robots)), dtype=np.float64)
 
     def advance_progress(self, poses: np.ndarray) -> np.ndarray:
         """Move each robot's place on the centre line to ``poses``; the signed metres gained."""
@@ -314,6 +331,8 @@ class Simulation:
         """(len(robots), H, W, 3) uint8 camera images at the current poses; all robots by default."""
         robots = np.arange(self.num_robots) if robots is None else robots
         poses = self.poses()[robots]
+        if self._uses["exposure"]:
+            self._expose(robots)
         images = self.cameras.render(poses, robots)
         if self._uses["frames"]:
             self._effects(images, robots, self._strengths[robots], [rngs[i] for i in robots.tolist()])
@@ -325,7 +344,26 @@ class Simulation:
                     images[k] = self._last_images[i]  # a dropped frame: the robot gets the previous one again
         self._last_images[robots] = images
         self._has_last_image[robots] = True
+        if self._uses["exposure"]:
+            self._meter(robots, images)
         return images
+
+    def _expose(self, robots: np.ndarray) -> None:
+        """Paint the auto-exposed robots among ``robots`` in their colours at their exposure's gain."""
+        robots = robots[self._exposure_speed[robots] > 0]
+        if not len(robots):
+            return
+        response = self._response[robots]
+        light = response["light"] * self._exposure_gain[robots, None]
+        self.cameras.paint(robots, expose(self._scene_colours[robots], light[:, None, :], response["contrast"][:, None, None], response["gamma"][:, None, None]))
+
+    def _meter(self, robots: np.ndarray, images: np.ndarray) -> None:
+        """Auto exposure: move each exposure towards the one that brings its frame's mean luma to the target."""
+        cfg = self.config.exposure
+        luma = images.reshape(len(robots), -1, 3).mean(axis=1) @ LUMA
+        speed = self._exposure_speed[robots]
+        gain = self._exposure_gain[robots] * (cfg.target_gray / np.maximum(luma, 1.0)) ** speed
+        self._exposure_gain[robots] = np.clip(gain, cfg.min_gain, cfg.max_gain)
 
     def info(self, i: int, result: StepResult | None = None) -> dict:
         x, y, heading = self._poses[i]

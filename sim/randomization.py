@@ -31,6 +31,7 @@ class Conditions:
     contrast: float = 1.0
     gamma: float = 1.0
     channel_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    exposure_speed: float = 0.0  # added to the configured auto exposure's
     noise_std: float = 0.0
     blur_px: float = 0.0
     vignette: float = 0.0
@@ -83,6 +84,7 @@ def draw(config: RandomizationConfig, rng: np.random.Generator, num_classes: int
         frame_repeat=float(uniform("frame_repeat")),
         range_noise_m=float(uniform("range_noise_m")),
         range_dropout=float(uniform("range_dropout")),
+        exposure_speed=float(uniform("exposure_speed")),
     )
     if config.chance < 1.0:
         _leave_some_at_identity(conditions, config.chance, rng)
@@ -120,13 +122,19 @@ def moved_camera(camera: CameraConfig, conditions: Conditions) -> CameraConfig:
     )
 
 
-def exposed(colours: np.ndarray, c: Conditions) -> np.ndarray:
-    """Colours (..., 3) uint8 as a camera in conditions ``c`` renders them: gain, white balance,
-    contrast about mid-gray and gamma, each a function of the colour alone (so it is applied
-    to the palette, not to every pixel)."""
-    out = colours.astype(np.float64) * (c.brightness * c.channel_gain)
-    out = (out - 128.0) * c.contrast + 128.0
-    out = 255.0 * np.power(np.clip(out, 0.0, 255.0) / 255.0, c.gamma)
+def exposed(colours: np.ndarray, c: Conditions, gain: float = 1.0) -> np.ndarray:
+    """Colours (..., 3) uint8 as a camera in conditions ``c`` renders them at ``gain`` times
+    the nominal exposure: gain, white balance, contrast about mid-gray and gamma, each a
+    function of the colour alone (so it is applied to the palette, not to every pixel)."""
+    return expose(colours, c.brightness * gain * c.channel_gain, c.contrast, c.gamma)
+
+
+def expose(colours: np.ndarray, light: np.ndarray, contrast, gamma) -> np.ndarray:
+    """``exposed`` for arrays that broadcast: colours (..., 3), ``light`` (..., 3) the light on
+    each channel (brightness x exposure gain x white balance), ``contrast`` and ``gamma``."""
+    out = colours.astype(np.float64) * light
+    out = (out - 128.0) * contrast + 128.0
+    out = 255.0 * np.power(np.clip(out, 0.0, 255.0) / 255.0, gamma)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 

@@ -163,6 +163,7 @@ def test_roll_tilts_the_line():
         ({"camera_yaw_deg": [-5.0]}, r"randomization.camera_yaw_deg: expected 2 values"),
         ({"wheel_gains": [1.0, 1.0]}, r"randomization.wheel_gains: unknown key"),
         ({"chance": 1.5}, r"randomization.chance: must be in \[0, 1\], got 1.5"),
+        ({"exposure_speed": [0.0, 1.5]}, r"randomization.exposure_speed: must lie within \[0.0, 1.0\]"),
     ],
 )
 def test_bad_ranges_are_refused_with_a_message_naming_the_key(data, message):
@@ -386,3 +387,59 @@ def test_wheel_bias_and_range_noise_act_on_the_robot():
     noisy = env.sim._read_ranges(np.array([0]), [np.random.default_rng(0)])[0]
     finite = np.isfinite(quiet) & np.isfinite(noisy)
     assert finite.sum() >= 4 and 0.003 < np.abs(noisy[finite] - quiet[finite]).mean() < 0.05
+
+
+def _mean_levels(config: SimConfig, conditions: Conditions, steps: int = 12) -> list[float]:
+    """Each frame's mean level while the robot stands on the oval's straight in ``conditions``."""
+    env = RoadEnv(config, track="oval")
+    env.sim.fixed_conditions = conditions
+    env.reset(seed=0)
+    _straight_start(env)
+    return [float(env.sim.images([np.random.default_rng(0)]).mean()) for _ in range(steps)]
+
+
+def test_auto_exposure_makes_up_for_the_light_and_meters_what_the_camera_sees():
+    auto = from_dict(SimConfig, {"exposure": {"speed": 0.5}})
+    locked = _mean_levels(SimConfig(), Conditions(brightness=2.0))
+    assert locked[-1] > 180  # twice the light on a locked exposure: the floor as white as the line
+    for light in (0.4, 1.0, 2.0):
+        assert abs(_mean_levels(auto, Conditions(brightness=light))[-1] - 100.0) < 3  # the target, whatever the light
+    darker_target = from_dict(SimConfig, {"exposure": {"speed": 0.5, "target_gray": 60.0}})
+    levels = _mean_levels(darker_target, Conditions())
+    assert levels[0] > levels[3] > levels[-1] and abs(levels[-1] - 60.0) < 3  # frame by frame, not at once
+    facing_wall = RoadEnv(auto, track="oval")
+    facing_wall.reset(seed=0)
+    _straight_start(facing_wall)
+    x, y, heading = facing_wall.sim.poses()[0]
+    facing_wall.sim.physics.place(0, x, y, heading + math.pi / 2)  # across the road, at the wall of dark walls
+    facing_wall.sim._poses[0, 2] = heading + math.pi / 2
+    for _ in range(10):
+        facing_wall.sim.images([np.random.default_rng(0)])
+    assert facing_wall.sim._exposure_gain[0] > 1.2  # a frame of dark wall is exposed longer
+
+
+def test_auto_exposure_stops_at_its_limits_and_is_refused_out_of_range():
+    limited = from_dict(SimConfig, {"exposure": {"speed": 0.5, "max_gain": 2.0}})
+    dim = _mean_levels(limited, Conditions(brightness=0.1))
+    assert dim[-1] < 40  # a tenth of the light and at most twice the exposure: still dark
+    with pytest.raises(ConfigError, match=r"exposure.speed: must be in \[0, 1\]"):
+        from_dict(SimConfig, {"exposure": {"speed": 1.5}})
+    with pytest.raises(ConfigError, match=r"exposure.min_gain: the gain limits must hold the nominal exposure"):
+        from_dict(SimConfig, {"exposure": {"min_gain": 2.0}})
+
+
+def test_a_randomised_exposure_speed_gives_some_episodes_auto_exposure():
+    config = from_dict(SimConfig, {"randomization": {"exposure_speed": [0.0, 0.6]}})
+    env = VectorRoadEnv(4, config)
+    env.reset(seed=0)
+    speeds = env.sim._exposure_speed.copy()
+    assert len(set(speeds.tolist())) == 4 and (speeds <= 0.6).all()
+    for batch in np.random.default_rng(0).integers(0, 4, (30, 4)):
+        env.step(batch)
+    state = env.get_state()
+    ahead = [env.step(batch)[0]["camera"] for batch in np.random.default_rng(1).integers(0, 4, (30, 4))]
+    other = VectorRoadEnv(4, config)
+    other.reset(seed=7)
+    other.set_state(state)
+    again = [other.step(batch)[0]["camera"] for batch in np.random.default_rng(1).integers(0, 4, (30, 4))]
+    assert all(np.array_equal(a, b) for a, b in zip(ahead, again))  # the exposure's state is part of the env's
