@@ -67,8 +67,8 @@ SUITE: tuple[Condition, ...] = (
     _c("contrast x1.4", "lighting", contrast=1.4),
     _c("warm white balance", "lighting", channel_gain=[1.15, 1.0, 0.8]),
     _c("auto exposure", "lighting", AUTO_EXPOSURE),
-    _c("auto exposure, twice the light", "lighting", AUTO_EXPOSURE, brightness=2.0),
-    _c("auto exposure, a third of the light", "lighting", AUTO_EXPOSURE, brightness=0.33),
+    _c("auto exposure aiming at gray 140", "lighting", {"exposure": {**AUTO_EXPOSURE["exposure"], "target_gray": 140.0}}),
+    _c("auto exposure, a twentieth of the light", "lighting", AUTO_EXPOSURE, brightness=0.05),  # past its longest exposure
     _c("pixel noise 10", "lens", noise_std=10.0),
     _c("blur 1 px", "lens", blur_px=1.0),
     _c("vignette 40 %", "lens", vignette=0.4),
@@ -101,7 +101,51 @@ SUITE: tuple[Condition, ...] = (
     _c("brown floor, pitched 25 deg, delayed", "combined", {"appearance": {"floor_rgb": [120, 100, 80]}}, camera_pitch_deg=-5.0, action_delay_steps=1),
 )  # fmt: skip
 TINY = tuple(c for c in SUITE if c.name in ("plain figure-8", "image 40 % brighter", "camera 3 cm lower"))
-SUITES = {"standard": SUITE, "tiny": TINY}
+# At the edges of the robust preset's ranges (sim.randomization.ROBUST_RANGES) and past them,
+# and worlds the standard suite does not name: where a policy's transfer runs out.
+EDGES: tuple[Condition, ...] = (
+    _c("plain figure-8", "reference"),
+    _c("image at 40 % of the light", "lighting", brightness=0.4),
+    _c("image at half the light", "lighting", brightness=0.5),
+    _c("image 70 % brighter", "lighting", brightness=1.7),
+    _c("image 2.5 times as bright", "lighting", brightness=2.5),
+    _c("image three times as bright", "lighting", brightness=3.0),
+    _c("twice as bright, contrast x0.7", "lighting", brightness=2.0, contrast=0.7),
+    _c("twice as bright, gamma 1.5", "lighting", brightness=2.0, gamma=1.5),
+    _c("gamma 0.6", "lighting", gamma=0.6),
+    _c("gamma 1.8", "lighting", gamma=1.8),
+    _c("contrast x0.5", "lighting", contrast=0.5),
+    _c("contrast x1.6", "lighting", contrast=1.6),
+    _c("cool white balance", "lighting", channel_gain=[0.8, 1.0, 1.2]),
+    _c("pixel noise 15", "lens", noise_std=15.0),
+    _c("blur 1.5 px", "lens", blur_px=1.5),
+    _c("vignette 60 %", "lens", vignette=0.6),
+    _c("green floor", "world", {"appearance": {"floor_rgb": [70, 110, 70]}}),
+    _c("dark floor", "world", {"appearance": {"floor_rgb": [70, 70, 70]}}),
+    _c("light gray floor", "world", {"appearance": {"floor_rgb": [180, 180, 180]}}),
+    _c("gray walls", "world", {"appearance": {"wall_rgb": [90, 90, 90]}}),
+    _c("blue walls", "world", {"appearance": {"wall_rgb": [30, 40, 110]}}),
+    _c("yellow line", "world", {"appearance": {"line_rgb": [230, 200, 40]}}),
+    _c("textured floor, contrast 35", "world", {"appearance": {"texture": 35.0}}),
+    _c("line 2 cm wide", "world", {"track": {"line_width_m": 0.02}}),
+    _c("road 50 cm wide", "tracks", {"track": {"road_width_m": 0.5}}),
+    _c("road 80 cm wide", "tracks", {"track": {"road_width_m": 0.8}}),
+    *(_c(f"random road {seed}", "tracks", {"track": {"name": "random", "seed": seed}}) for seed in (200, 201, 202, 203)),
+    _c("camera 4 cm lower", "camera", camera_height_m=-0.04),
+    _c("camera 4 cm higher", "camera", camera_height_m=0.04),
+    _c("pitched 23 deg", "camera", camera_pitch_deg=-7.0),
+    _c("pitched 37 deg", "camera", camera_pitch_deg=7.0),
+    _c("yawed 6 deg left", "camera", camera_yaw_deg=6.0),
+    _c("rolled 5 deg the other way", "camera", camera_roll_deg=-5.0),
+    _c("field of view x0.8", "camera", hfov_scale=0.8),
+    _c("field of view x1.2", "camera", hfov_scale=1.2),
+    _c("right wheel 10 % slow", "actuation", wheel_gain=[1.0, 0.9]),
+    _c("wheel bias 1.5 cm/s", "actuation", wheel_bias_m_s=[-0.015, 0.015]),
+    _c("two-step action delay", "latency", action_delay_steps=2),
+    _c("15 % frames dropped", "latency", frame_repeat=0.15),
+    _c("range noise 2 cm", "sensors", range_noise_m=0.02),
+)  # fmt: skip
+SUITES = {"standard": SUITE, "edges": EDGES, "tiny": TINY}
 
 
 def load_policy(target: str):

@@ -54,6 +54,14 @@ def test_the_standard_suite_has_at_least_25_named_conditions_in_every_group_that
         condition.conditions()
 
 
+def test_the_edges_suite_names_only_conditions_the_standard_one_does_not_and_they_build():
+    standard = {(c.sim_config(), repr(c.conditions())) for c in robustness.SUITE[1:]}
+    names = [c.name for c in robustness.EDGES]
+    assert len(set(names)) == len(names) >= 25
+    for condition in robustness.EDGES[1:]:
+        assert (condition.sim_config(), repr(condition.conditions())) not in standard, condition.name
+
+
 def test_a_condition_holds_in_every_episode():
     from sim import RoadEnv
 
