@@ -84,18 +84,29 @@ class RangeSensorsConfig:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """``source``: a device index ("0"), a file or URL for OpenCV, or "picamera2"."""
+    """``source``: a device index ("0"), a file or URL for OpenCV, or "picamera2".
+
+    A Raspberry Pi camera runs its own auto exposure; ``auto_exposure = false`` locks it at
+    ``exposure_time_us`` and ``analogue_gain`` instead, as the simulator's default locked
+    exposure is (``[sim.exposure]`` models the auto one)."""
 
     source: str = "0"
     width: int = 50
     height: int = 30
     capture_width: int = 320
     capture_height: int = 240
+    auto_exposure: bool = True
+    exposure_time_us: int = 10_000
+    analogue_gain: float = 1.0
 
     def validate(self, path: str) -> None:
         check(bool(self.source), f"{path}.source", "must not be empty")
-        for name in ("width", "height", "capture_width", "capture_height"):
+        for name in ("width", "height", "capture_width", "capture_height", "exposure_time_us"):
             check(getattr(self, name) >= 1, f"{path}.{name}", "must be at least 1")
+        check(self.analogue_gain >= 1.0, f"{path}.analogue_gain", f"must be at least 1 (the sensor's unity gain), got {self.analogue_gain}")
+        check(self.auto_exposure or self.source == "picamera2", f"{path}.auto_exposure",
+              f"false locks the exposure of source 'picamera2' only, not {self.source!r}; lock a USB camera's with "
+              "v4l2-ctl (auto_exposure=1, exposure_time_absolute=...)")  # fmt: skip
 
 
 @dataclass(frozen=True)

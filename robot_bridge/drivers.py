@@ -77,7 +77,9 @@ class Picamera2Camera:
         self.config = config
         self.camera = Picamera2()
         size = (config.capture_width, config.capture_height)
-        self.camera.configure(self.camera.create_video_configuration(main={"size": size, "format": "RGB888"}))
+        locked = {"AeEnable": False, "ExposureTime": config.exposure_time_us, "AnalogueGain": config.analogue_gain}
+        controls = {} if config.auto_exposure else locked
+        self.camera.configure(self.camera.create_video_configuration(main={"size": size, "format": "RGB888"}, controls=controls))
         self.camera.start()
 
     def read(self) -> np.ndarray:

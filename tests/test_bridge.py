@@ -156,6 +156,53 @@ def test_camera_reads_a_video_file_at_the_protocol_size(video):
     camera.close()
 
 
+class FakePicamera2:
+    """picamera2's Picamera2, the lowest layer of the Pi camera: keeps its configuration, gives BGR frames."""
+
+    configured: list = []
+
+    def create_video_configuration(self, main, controls=None):
+        return {"main": main, "controls": controls or {}}
+
+    def configure(self, configuration):
+        FakePicamera2.configured.append(configuration)
+        self.size = configuration["main"]["size"]
+
+    def start(self):
+        pass
+
+    def capture_array(self):
+        frame = np.zeros((self.size[1], self.size[0], 3), np.uint8)
+        frame[..., 2] = 200  # RGB888 arrives in BGR byte order: red
+        return frame
+
+    def stop(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_the_pi_camera_runs_its_auto_exposure_or_locks_it(monkeypatch):
+    import sys
+    import types
+
+    from robot_bridge.drivers import open_camera
+
+    monkeypatch.setitem(sys.modules, "picamera2", types.SimpleNamespace(Picamera2=FakePicamera2))
+    FakePicamera2.configured.clear()
+    camera = open_camera(CameraConfig(source="picamera2"))
+    frame = camera.read()
+    assert frame.shape == (30, 50, 3) and frame[..., 0].mean() == 200 and frame[..., 2].mean() == 0
+    camera.close()
+    open_camera(from_dict(CameraConfig, {"source": "picamera2", "auto_exposure": False, "exposure_time_us": 8000, "analogue_gain": 2.0})).close()
+    assert [c["controls"] for c in FakePicamera2.configured] == [{}, {"AeEnable": False, "ExposureTime": 8000, "AnalogueGain": 2.0}]
+    with pytest.raises(ConfigError, match=r"camera.auto_exposure: false locks the exposure of source 'picamera2' only"):
+        from_dict(RobotConfig, {"camera": {"source": "0", "auto_exposure": False}})
+    with pytest.raises(ConfigError, match=r"camera.analogue_gain: must be at least 1"):
+        from_dict(RobotConfig, {"camera": {"source": "picamera2", "analogue_gain": 0.5}})
+
+
 def test_robot_toml_validation_names_the_field():
     with pytest.raises(ConfigError, match=r"motors.left_pins: GPIO 40"):
         from_dict(RobotConfig, {"motors": {"left_pins": [40, 13]}})
