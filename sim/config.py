@@ -175,8 +175,9 @@ class ExposureConfig:
     each frame the exposure moves ``speed`` of the way (of its logarithm) towards the one that
     brings the frame's mean luma to ``target_gray``, within ``min_gain``..``max_gain`` of the
     nominal exposure. A frame of dark walls is exposed longer than one of bright floor, and
-    more light is met with a shorter exposure, until the limits. ``speed = 0`` locks the
-    exposure at the nominal one, as in the paper's world; each episode starts at it."""
+    more light is met with a shorter exposure, until the limits; each episode starts with the
+    exposure settled for its light. ``speed = 0`` locks the exposure at the nominal one, as in
+    the paper's world."""
 
     speed: float = 0.0
     target_gray: float = 100.0  # the paper's world averages about 100 while the robot drives
