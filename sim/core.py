@@ -187,7 +187,7 @@ class Simulation:
         self._uses = self._what_steps_use()
         self._effects.set_vignette(i, conditions.vignette)
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
-        if conditions.colour_shift.size or conditions.texture or conditions.exposure or self._exposure_speed[i] > 0 or self.cameras.palettes is not None:
+        if conditions.colour_shift.size or conditions.texture or conditions.changes_response or self._exposure_speed[i] > 0 or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
             colours = palette(self.config.appearance, self.config.appearance.texture + conditions.texture, shift)
             self._scene_colours[i] = colours

@@ -54,7 +54,7 @@ class Conditions:
         return cls(**{k: (np.array(v, np.float64).reshape(arrays[k]) if k in arrays else v) for k, v in data.items()})
 
     @property
-    def exposure(self) -> bool:
+    def changes_response(self) -> bool:
         """Whether the camera's response differs from the identity."""
         return (self.brightness, self.contrast, self.gamma) != (1.0, 1.0, 1.0) or bool((self.channel_gain != 1.0).any())
 
