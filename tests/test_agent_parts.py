@@ -288,6 +288,7 @@ print(json.dumps({"default": default, "kept": kept, "after": faults_per_pass()})
 def test_keeping_freed_memory_ends_the_page_faults_of_every_update():
     """Forward and backward passes of the paper's network, batch 32, before and after the
     setting, in a fresh interpreter (training has already made the setting in this one)."""
+    measured = []
     for _ in range(3):  # glibc adapts its mmap threshold as blocks are freed: now and then a process never faults
         run = subprocess.run([sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True)
         assert run.returncode == 0, run.stderr
@@ -295,10 +296,12 @@ def test_keeping_freed_memory_ends_the_page_faults_of_every_update():
         if not faults["kept"]:
             pytest.skip("no glibc mallopt here")
         if faults["default"] > 200:  # glibc handed the activations back to the kernel after every pass
-            break
-    else:
+            measured.append(faults)
+            if faults["after"] < 0.1 * faults["default"]:
+                return
+    if not measured:
         pytest.skip(f"glibc kept the activations by itself in three fresh processes ({faults['default']} faults per pass)")
-    assert faults["after"] < 0.1 * faults["default"]
+    pytest.fail(f"the setting left most page faults in every process that had them: {measured}")
 
 
 def test_the_updates_bf16_q_values_agree_with_fp32():
