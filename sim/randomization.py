@@ -122,11 +122,11 @@ def moved_camera(camera: CameraConfig, conditions: Conditions) -> CameraConfig:
     )
 
 
-def exposed(colours: np.ndarray, c: Conditions, gain: float = 1.0) -> np.ndarray:
-    """Colours (..., 3) uint8 as a camera in conditions ``c`` renders them at ``gain`` times
-    the nominal exposure: gain, white balance, contrast about mid-gray and gamma, each a
-    function of the colour alone (so it is applied to the palette, not to every pixel)."""
-    return expose(colours, c.brightness * gain * c.channel_gain, c.contrast, c.gamma)
+def exposed(colours: np.ndarray, c: Conditions) -> np.ndarray:
+    """Colours (..., 3) uint8 as a camera in conditions ``c`` renders them at the nominal
+    exposure: gain, white balance, contrast about mid-gray and gamma, each a function of the
+    colour alone (so it is applied to the palette, not to every pixel)."""
+    return expose(colours, c.brightness * c.channel_gain, c.contrast, c.gamma)
 
 
 def expose(colours: np.ndarray, light: np.ndarray, contrast, gamma) -> np.ndarray:
