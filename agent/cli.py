@@ -107,6 +107,8 @@ def cmd_sim_view(args: argparse.Namespace) -> None:
     from sim.render import save_png, with_camera_view
     from sim.scripted import CentreKeeper
 
+    if args.compare and not Path(args.compare).is_file():
+        raise UserError(f"{args.compare}: no such image file")
     env = RoadEnv(_sim_config(args), render_mode="rgb_array")
     if args.pose is not None:
         env.reset(seed=args.seed)

@@ -231,6 +231,11 @@ def test_sim_view_compares_a_real_frame_with_the_simulated_one_from_the_same_pos
     assert (np.abs(picture.astype(int) - (90, 110, 130)).sum(axis=2) < 3).any()  # the real frame is in it
     assert main(["sim-view", "--compare", str(tmp_path / "real.png"), "--pose", "0.1,0.1,0", "-o", str(out)]) == 2
     assert "does not fit on the road" in capsys.readouterr().err
+    assert main(["sim-view", "--compare", str(tmp_path / "missing.png"), "--pose", "1.5,1.5,45", "-o", str(out)]) == 2
+    assert "missing.png: no such image file" in capsys.readouterr().err
+    (tmp_path / "notes.png").write_text("not an image")
+    assert main(["sim-view", "--compare", str(tmp_path / "notes.png"), "--pose", "1.5,1.5,45", "-o", str(out)]) == 2
+    assert "notes.png: not a readable image" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["sim-view", "--pose", "1.5,east", "-o", str(out)])
     assert "expected X,Y,HEADING" in capsys.readouterr().err
