@@ -708,7 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="score models under the conditions a real robot brings: light, lens, mount, motors, latency, floors",
         description="Drive each model (an .onnx file or a run folder) through a named suite of conditions, each "
         "scored by the evaluation of 'dqnbot eval' on the paper's figure-8 with a few things changed. A model drives "
-        "under a condition when it goes at least 50 m along the road with at least 90 %% of steps far from the walls "
+        "under a condition when it goes at least 50 m along the road with at least 90 % of steps far from the walls "
         "and at most 2 collisions per 1,000 steps. Prints a table; --json and --chart write the results "
         "(docs/sim-to-real.md lists the suite).",
     )

@@ -126,7 +126,9 @@ def test_every_command_says_what_it_does_in_its_help(capsys):
     for name, parser in commands.items():
         with pytest.raises(SystemExit):
             parser.parse_args(["--help"])
-        _usage, _, rest = capsys.readouterr().out.partition("\n\n")
+        text = capsys.readouterr().out
+        assert "%%" not in text, f"dqnbot {name} --help prints a doubled %"
+        _usage, _, rest = text.partition("\n\n")
         description = rest.split("\n\n")[0]
         assert not description.startswith(("options:", "positional arguments:")), f"dqnbot {name} --help has no description"
         assert description.rstrip().endswith("."), f"dqnbot {name}: {description!r}"
