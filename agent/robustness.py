@@ -102,7 +102,8 @@ SUITE: tuple[Condition, ...] = (
 )  # fmt: skip
 TINY = tuple(c for c in SUITE if c.name in ("plain figure-8", "image 40 % brighter", "camera 3 cm lower"))
 # At the edges of the robust preset's ranges (sim.randomization.ROBUST_RANGES) and past them,
-# and worlds the standard suite does not name: where a policy's transfer runs out.
+# and worlds the standard suite does not name (a robot that moves further or less far per
+# command than the actions say, as its motors and floor make it): where a policy's transfer runs out.
 EDGES: tuple[Condition, ...] = (
     _c("plain figure-8", "reference"),
     _c("image at 40 % of the light", "lighting", brightness=0.4),
@@ -141,6 +142,12 @@ EDGES: tuple[Condition, ...] = (
     _c("field of view x1.2", "camera", hfov_scale=1.2),
     _c("right wheel 10 % slow", "actuation", wheel_gain=[1.0, 0.9]),
     _c("wheel bias 1.5 cm/s", "actuation", wheel_bias_m_s=[-0.015, 0.015]),
+    _c("both wheels 15 % slow", "actuation", wheel_gain=[0.85, 0.85]),
+    _c("accelerating at 1 m/s2", "motion", {"drive": {"max_acceleration_m_s2": 1.0}}),
+    _c("turns of 10 deg", "motion", {"motion": {"turn_deg": 10.0}}),
+    _c("turns of 16 deg", "motion", {"motion": {"turn_deg": 16.0}}),
+    _c("forward steps of 4 cm", "motion", {"motion": {"forward_m": 0.04}}),
+    _c("forward steps of 6 cm", "motion", {"motion": {"forward_m": 0.06}}),
     _c("two-step action delay", "latency", action_delay_steps=2),
     _c("15 % frames dropped", "latency", frame_repeat=0.15),
     _c("range noise 2 cm", "sensors", range_noise_m=0.02),

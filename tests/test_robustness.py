@@ -1,6 +1,7 @@
 """``dqnbot robustness``: a suite of conditions, each scored by the same evaluation as ``dqnbot eval``."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -60,6 +61,27 @@ def test_the_edges_suite_names_only_conditions_the_standard_one_does_not_and_the
     assert len(set(names)) == len(names) >= 25
     for condition in robustness.EDGES[1:]:
         assert (condition.sim_config(), repr(condition.conditions())) not in standard, condition.name
+
+
+def test_the_edges_motion_conditions_move_the_robot_otherwise_than_its_actions_say():
+    from sim import RoadEnv
+
+    def moved(name: str, action: int, steps: int = 2) -> tuple[float, float]:
+        condition = next(c for c in robustness.EDGES if c.name == name)
+        env = RoadEnv(condition.sim_config())
+        env.sim.fixed_conditions = condition.conditions()
+        env.reset(seed=0)
+        start = env.sim.poses()[0].copy()
+        for _ in range(steps):
+            env.step(action)
+        end = env.sim.poses()[0]
+        return float(np.hypot(*(end[:2] - start[:2]))), float(abs(math.remainder(end[2] - start[2], math.tau)))
+
+    forward, turn = moved("plain figure-8", 0), moved("plain figure-8", 1)
+    assert moved("forward steps of 4 cm", 0)[0] < 0.85 * forward[0] < 0.75 * moved("forward steps of 6 cm", 0)[0]
+    assert moved("both wheels 15 % slow", 0)[0] < 0.9 * forward[0]
+    assert moved("accelerating at 1 m/s2", 0)[0] < 0.9 * forward[0]
+    assert moved("turns of 10 deg", 1)[1] < 0.85 * turn[1] < 0.75 * moved("turns of 16 deg", 1)[1]
 
 
 def test_a_condition_holds_in_every_episode():
