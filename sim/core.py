@@ -18,7 +18,7 @@ from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels,
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
-from sim.randomization import BLUR_MIN_PX, STRENGTHS, Conditions, ImageEffects, draw, expose, exposed, moved_camera
+from sim.randomization import BLUR_MIN_PX, STRENGTHS, Conditions, ImageEffects, draw, expose, moved_camera
 from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
@@ -191,8 +191,8 @@ class Simulation:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
             colours = palette(self.config.appearance, self.config.appearance.texture + conditions.texture, shift)
             self._scene_colours[i] = colours
-            self._response[i] = (conditions.brightness * conditions.channel_gain, conditions.contrast, conditions.gamma)
-            self.cameras.paint(i, exposed(colours, conditions))
+            self._response[i] = response = (conditions.brightness * conditions.channel_gain, conditions.contrast, conditions.gamma)
+            self.cameras.paint(i, expose(colours, *response))  # at the nominal exposure; _expose applies an auto exposure's gain
         if conditions.action_delay_steps >= self._commands.shape[1]:
             grown = np.zeros((self.num_robots, conditions.action_delay_steps + 1, 2))
             grown[:, : self._commands.shape[1]] = self._commands

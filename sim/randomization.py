@@ -122,16 +122,11 @@ def moved_camera(camera: CameraConfig, conditions: Conditions) -> CameraConfig:
     )
 
 
-def exposed(colours: np.ndarray, c: Conditions) -> np.ndarray:
-    """Colours (..., 3) uint8 as a camera in conditions ``c`` renders them at the nominal
-    exposure: gain, white balance, contrast about mid-gray and gamma, each a function of the
-    colour alone (so it is applied to the palette, not to every pixel)."""
-    return expose(colours, c.brightness * c.channel_gain, c.contrast, c.gamma)
-
-
 def expose(colours: np.ndarray, light: np.ndarray, contrast, gamma) -> np.ndarray:
-    """``exposed`` for arrays that broadcast: colours (..., 3), ``light`` (..., 3) the light on
-    each channel (brightness x exposure gain x white balance), ``contrast`` and ``gamma``."""
+    """Colours (..., 3) uint8 as a camera renders them: ``light`` (..., 3) on each channel
+    (brightness x exposure gain x white balance), ``contrast`` about mid-gray and ``gamma``,
+    each a function of the colour alone (so it is applied to the palette, not to every pixel);
+    the arguments broadcast, for several robots' palettes at once."""
     out = colours.astype(np.float64) * light
     out = (out - 128.0) * contrast + 128.0
     out = 255.0 * np.power(np.clip(out, 0.0, 255.0) / 255.0, gamma)
