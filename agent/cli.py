@@ -411,11 +411,14 @@ def cmd_robustness(args: argparse.Namespace) -> None:
         except ImportError:
             raise UserError('--chart needs matplotlib, in the train extra: pip install "dqnbot[train]"') from None
     suite = robustness.SUITES[args.suite]
+    world = _sim_config(args) if args.config or args.track or args.robot else None  # None: the paper's
     with progress_bar(total=len(suite) * len(args.models), desc="robustness", unit="condition", disable=not sys.stderr.isatty()) as bar:
-        rows = robustness.run_suite(args.models, suite, args.steps, args.seed, args.workers, progress=bar.update)
+        rows = robustness.run_suite(args.models, suite, args.steps, args.seed, args.workers, progress=bar.update, world=world)
+    if world is not None:
+        print(f"each condition on top of the world of {', '.join(filter(None, (args.config, args.track and f'--track {args.track}', args.robot)))}")
     print(robustness.table(rows))
     if args.json:
-        robustness.write_json(rows, args.json)
+        robustness.write_json(rows, args.json, world)
         print(f"wrote {args.json}")
     if args.chart:
         robustness.chart(rows, args.chart)
@@ -707,11 +710,13 @@ def build_parser() -> argparse.ArgumentParser:
         "robustness",
         help="score models under the conditions a real robot brings: light, lens, mount, motors, latency, floors",
         description="Drive each model (an .onnx file or a run folder) through a named suite of conditions, each "
-        "scored by the evaluation of 'dqnbot eval' on the paper's figure-8 with a few things changed. A model drives "
+        "scored by the evaluation of 'dqnbot eval' on the paper's figure-8 with a few things changed, or on the world "
+        "of --config (the simulator matched to your robot) with the same things changed. A model drives "
         "under a condition when it goes at least 50 m along the road with at least 90 % of steps far from the walls "
         "and at most 2 collisions per 1,000 steps. Prints a table; --json and --chart write the results "
         "(docs/sim-to-real.md lists the suite).",
     )
+    sim_options(p)
     p.add_argument("models", nargs="+", metavar="MODEL", help="exported .onnx models or run folders, compared side by side")
     p.add_argument("--suite", choices=("standard", "edges", "tiny"), default="standard",
                    help="standard (42 conditions, docs/sim-to-real.md; default), edges (49 at the edges of the robust preset's ranges and past them) or tiny (3, for a quick check)")

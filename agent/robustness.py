@@ -1,9 +1,12 @@
 """``dqnbot robustness``: one policy under many conditions a real robot brings, one table.
 
-A condition is the paper's world with a few things changed: simulator settings (the track,
-colours, the camera) and fixed randomisation conditions (exposure, lens, mount, motors,
-delay), the same in every episode. Each is scored by the same evaluation as ``dqnbot eval``;
-a policy *drives* under a condition when it meets the bar below. Torch-free for ONNX models.
+A condition is a world with a few things changed: simulator settings (the track, colours, the
+camera) and fixed randomisation conditions (exposure, lens, mount, motors, delay), the same in
+every episode. The world is the paper's unless a robot owner gives the one matched to their
+robot; a condition's settings then apply on top of it, and its fixed conditions act on its
+camera, motors and light as they do on the paper's. Each is scored by the same evaluation as
+``dqnbot eval``; a policy *drives* under a condition when it meets the bar below. Torch-free
+for ONNX models.
 """
 
 from __future__ import annotations
@@ -27,11 +30,12 @@ class Condition:
     sim: dict = field(default_factory=dict)  # overrides of the [sim] table
     fixed: dict = field(default_factory=dict)  # sim.randomization.Conditions fields, every episode
 
-    def sim_config(self):
-        from robot_bridge.tomlconfig import from_dict
+    def sim_config(self, world=None):
+        """The condition's simulator settings: ``world`` (a SimConfig; the paper's by default) with its changes."""
+        from robot_bridge.tomlconfig import replace
         from sim.config import SimConfig
 
-        return from_dict(SimConfig, self.sim, "sim")
+        return replace(SimConfig() if world is None else world, self.sim, "sim")
 
     def conditions(self):
         from sim.config import CAMERA_KEYS
@@ -166,19 +170,29 @@ def load_policy(target: str):
     return TorchPolicy.load(target, epsilon=0.0)
 
 
-def score(target: str, condition: Condition, steps: int = STEPS, seed: int = 0) -> dict:
-    """One policy under one condition: the evaluation's metrics and whether it drove."""
+def score(target: str, condition: Condition, steps: int = STEPS, seed: int = 0, world=None) -> dict:
+    """One policy under one condition in ``world`` (the paper's by default): the evaluation's metrics and whether it drove."""
     from sim import RoadEnv
 
-    env = RoadEnv(condition.sim_config())
+    env = RoadEnv(condition.sim_config(world))
     env.sim.fixed_conditions = condition.conditions()
     metrics = evaluate(env, load_policy(target), steps, seed=seed)
     return {"model": str(target), "condition": condition.name, "group": condition.group, "drives": drives(metrics), **metrics.as_dict()}
 
 
-def run_suite(targets: list[str], suite: tuple[Condition, ...], steps: int = STEPS, seed: int = 0, workers: int = 1, progress=None) -> list[dict]:
-    """Every target under every condition; rows in (target, condition) order."""
-    jobs = [(target, condition, steps, seed) for target in targets for condition in suite]
+def run_suite(targets: list[str], suite: tuple[Condition, ...], steps: int = STEPS, seed: int = 0, workers: int = 1, progress=None,
+              world=None) -> list[dict]:  # fmt: skip
+    """Every target under every condition of ``world`` (a SimConfig; the paper's by default);
+    rows in (target, condition) order. A condition that does not fit the world raises
+    ConfigError before anything runs."""
+    from robot_bridge.tomlconfig import ConfigError
+
+    for condition in suite:
+        try:
+            condition.sim_config(world)
+        except ConfigError as error:
+            raise ConfigError(f"condition {condition.name!r} does not fit the world: {error}") from None
+    jobs = [(target, condition, steps, seed, world) for target in targets for condition in suite]
     if workers <= 1:
         rows = []
         for job in jobs:
@@ -267,5 +281,11 @@ def chart(rows: list[dict], path: str | Path) -> None:
     plt.close(fig)
 
 
-def write_json(rows: list[dict], path: str | Path) -> None:
-    Path(path).write_text(json.dumps({"bar": BAR, "rows": rows, "summary": summary(rows)}, indent=1))
+def write_json(rows: list[dict], path: str | Path, world=None) -> None:
+    """The rows, their summary and the bar; with ``world``, the [sim] settings the conditions changed."""
+    from robot_bridge.tomlconfig import to_dict
+
+    result = {"bar": BAR, "rows": rows, "summary": summary(rows)}
+    if world is not None:
+        result["world"] = to_dict(world)
+    Path(path).write_text(json.dumps(result, indent=1))

@@ -120,3 +120,64 @@ def test_a_missing_model_is_one_line_not_a_traceback(tmp_path, capsys):
 
     assert main(["robustness", str(tmp_path / "nope.onnx")]) == 2
     assert "no such model file" in capsys.readouterr().err
+
+
+def test_the_conditions_apply_on_top_of_a_robot_owners_world():
+    from robot_bridge.tomlconfig import replace
+    from sim.config import SimConfig
+
+    world = replace(SimConfig(), {"appearance": {"floor_rgb": [180, 180, 180]}, "track": {"line_width_m": 0.02}}, "sim")
+    by_name = {c.name: c for c in robustness.SUITE}
+    assert by_name["plain figure-8"].sim_config(world) == world
+    cream = by_name["cream line"].sim_config(world)
+    assert cream.appearance.line_rgb == (235, 225, 180)  # the condition's change ...
+    assert cream.appearance.floor_rgb == (180, 180, 180) and cream.track.line_width_m == 0.02  # ... on the owner's world
+    assert by_name["brown floor"].sim_config(world).appearance.floor_rgb == (120, 100, 80)  # the condition wins where both set a value
+    assert by_name["brown floor"].sim_config() == by_name["brown floor"].sim_config(SimConfig())  # no world: the paper's
+
+
+def test_the_command_scores_the_suite_in_the_world_of_config(tmp_path, capsys):
+    from agent.cli import main
+
+    world = tmp_path / "robot-world.toml"
+    world.write_text("[sim.appearance]\nfloor_rgb = [120, 100, 80]\n")
+    out = tmp_path / "suite.json"
+    assert main(["robustness", str(MODEL), "--suite", "tiny", "--steps", "300", "--config", str(world), "--json", str(out)]) == 0
+    assert f"on top of the world of {world}" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert result["world"]["appearance"]["floor_rgb"] == [120, 100, 80]
+    # the owner's plain world is the paper's with a brown floor: the same evaluation, to the bit
+    brown_floor = next(c for c in robustness.SUITE if c.name == "brown floor")
+    (reference,) = robustness.run_suite([str(MODEL)], (brown_floor,), steps=300)
+    plain = result["rows"][0]
+    assert plain["condition"] == "plain figure-8"
+    assert {k: plain[k] for k in ("progress_m", "far_fraction", "paper_score")} == {k: reference[k] for k in ("progress_m", "far_fraction", "paper_score")}
+    # and the brighter condition changed the brown-floored world, not the paper's
+    (paper_brighter,) = robustness.run_suite([str(MODEL)], robustness.TINY[1:2], steps=300)
+    assert result["rows"][1]["condition"] == paper_brighter["condition"]
+    assert (result["rows"][1]["progress_m"], result["rows"][1]["far_fraction"]) != (paper_brighter["progress_m"], paper_brighter["far_fraction"])
+
+
+def test_a_condition_that_does_not_fit_the_world_is_refused_before_anything_runs(tmp_path, capsys):
+    from agent.cli import main
+
+    world = tmp_path / "robot-world.toml"
+    world.write_text("[sim.track]\nline_width_m = 0.55\n")  # fits its 60 cm road, not the suite's 55 cm one
+    assert main(["robustness", str(MODEL), "--config", str(world)]) == 2
+    err = capsys.readouterr().err
+    assert "'road 55 cm wide' does not fit the world" in err and "sim.track.line_width_m" in err
+
+
+def test_the_documented_robot_world_is_a_valid_world_for_every_condition():
+    from pathlib import Path
+
+    from robot_bridge.tomlconfig import load_toml
+    from sim import RoadEnv
+    from sim.config import SimConfig
+
+    world = load_toml(SimConfig, Path(__file__).parent.parent / "docs/examples/robot-world.toml", "sim")
+    assert world != SimConfig() and world.exposure.speed > 0
+    for condition in robustness.SUITE + robustness.EDGES:
+        condition.sim_config(world)
+    observation, _ = RoadEnv(world).reset(seed=0)
+    assert observation["camera"].shape == (30, 50, 3)
