@@ -718,8 +718,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim_options(p)
     p.add_argument("models", nargs="+", metavar="MODEL", help="exported .onnx models or run folders, compared side by side")
-    p.add_argument("--suite", choices=("standard", "edges", "tiny"), default="standard",
-                   help="standard (42 conditions, docs/sim-to-real.md; default), edges (49 at the edges of the robust preset's ranges and past them) or tiny (3, for a quick check)")
+    p.add_argument("--suite", choices=("standard", "edges", "draws", "tiny"), default="standard",
+                   help="standard (42 conditions, docs/sim-to-real.md; default), edges (49 at the edges of the robust preset's ranges and past them), "
+                   "draws (30 worlds drawn from the robust preset's ranges, everything changed at once, as in its training) or tiny (3, for a quick check)")
     p.add_argument("--steps", type=at_least(100), default=3000, help="steps per condition (default 3000)")
     p.add_argument("--seed", type=at_least(0), default=0, help="evaluation seed (default 0)")
     p.add_argument("--workers", type=at_least(1), default=1, help="processes scoring conditions in parallel (one per core)")

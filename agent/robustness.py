@@ -45,10 +45,7 @@ class Condition:
         camera = {key: fixed.pop(key) for key in CAMERA_KEYS if key in fixed}
         if camera:
             fixed["camera_offsets"] = {key: camera.get(key, 1.0 if key == "hfov_scale" else 0.0) for key in CAMERA_KEYS}
-        for key in ("channel_gain", "wheel_gain", "wheel_bias_m_s"):
-            if key in fixed:
-                fixed[key] = np.array(fixed[key], np.float64)
-        return Conditions(**fixed)
+        return Conditions.from_dict(fixed)
 
 
 def _c(name: str, group: str, sim: dict | None = None, **fixed) -> Condition:
@@ -156,7 +153,32 @@ EDGES: tuple[Condition, ...] = (
     _c("15 % frames dropped", "latency", frame_repeat=0.15),
     _c("range noise 2 cm", "sensors", range_noise_m=0.02),
 )  # fmt: skip
-SUITES = {"standard": SUITE, "edges": EDGES, "tiny": TINY}
+
+
+def random_worlds(count: int = 30, seed: int = 0) -> tuple[Condition, ...]:
+    """``count`` worlds drawn from the robust preset's ranges as its training draws them, every
+    parameter at once (sim.randomization.draw), every other one on a random road of a width
+    from the training pool's range, which it never trains on: how a policy copes across its
+    training distribution rather than with one change at a time. Seeded: the same worlds every time."""
+    from robot_bridge.tomlconfig import from_dict
+    from sim.camera import NUM_CLASSES
+    from sim.config import RandomizationConfig, TrackConfig
+    from sim.randomization import ROBUST_RANGES, draw
+
+    ranges, widths = from_dict(RandomizationConfig, ROBUST_RANGES, "randomization"), TrackConfig().random_width_m
+    worlds = []
+    for k in range(count):
+        rng = np.random.default_rng([seed, k, 0xD4A])
+        drawn = draw(ranges, rng, NUM_CLASSES)
+        sim = {"track": {"name": "random", "seed": 400 + k, "road_width_m": round(float(rng.uniform(*widths)), 2)}} if k % 2 else {}
+        name = (f"world {k + 1}: light x{drawn.brightness:.1f}, gamma {drawn.gamma:.1f}, camera {100 * drawn.camera_offsets['camera_height_m']:+.0f} cm"
+                f"{', delayed' if drawn.action_delay_steps else ''}{', random road' if sim else ''}")  # fmt: skip
+        worlds.append(Condition(name, "draws", sim, drawn.as_dict()))
+    return tuple(worlds)
+
+
+DRAWS = random_worlds()
+SUITES = {"standard": SUITE, "edges": EDGES, "draws": DRAWS, "tiny": TINY}
 
 
 def load_policy(target: str):

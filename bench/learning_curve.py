@@ -19,6 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from machine import describe  # noqa: E402
 
+from agent import robustness  # noqa: E402
 from agent.evaluation import drives  # noqa: E402
 
 
@@ -50,8 +51,6 @@ def plot(runs: dict[int, list[dict]], out: Path, preset: str) -> None:
 
 def robustness_of(run_dir: Path, suite: str, workers: int) -> dict:
     """The run's best network through the suite, kept in the run folder once its training is done."""
-    from agent import robustness
-
     done = run_dir / f"suite-{suite}.json"
     if done.exists() and done.stat().st_mtime >= (run_dir / "best.pt").stat().st_mtime:
         rows = json.loads(done.read_text())["rows"]
@@ -74,7 +73,7 @@ def main() -> None:
     parser.add_argument("--png", default="docs/img/fast_preset_learning.png")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--preset", default="fast", help="fast (default) or robust")
-    parser.add_argument("--suite", choices=("standard", "tiny"), help="score each seed's best network with this robustness suite")
+    parser.add_argument("--suite", choices=("standard", "edges", "tiny"), help="score each seed's best network with this robustness suite (one with the plain figure-8, the goal's reference)")
     parser.add_argument("--workers", type=int, default=2, help="processes for the suite")
     args = parser.parse_args()
 

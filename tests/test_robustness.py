@@ -181,3 +181,33 @@ def test_the_documented_robot_world_is_a_valid_world_for_every_condition():
         condition.sim_config(world)
     observation, _ = RoadEnv(world).reset(seed=0)
     assert observation["camera"].shape == (30, 50, 3)
+
+
+def test_the_draws_are_seeded_worlds_from_the_robust_ranges_everything_changed_at_once():
+    from robot_bridge.tomlconfig import from_dict
+    from sim import RoadEnv
+    from sim.config import CAMERA_KEYS, RandomizationConfig
+    from sim.randomization import ROBUST_RANGES
+
+    draws = robustness.SUITES["draws"]
+    assert len(draws) == 30 and len({c.name for c in draws}) == 30
+    assert [repr(c.conditions()) for c in robustness.random_worlds()] == [repr(c.conditions()) for c in draws]  # seeded
+    assert repr(robustness.random_worlds(seed=1)[0].conditions()) != repr(draws[0].conditions())
+    ranges = from_dict(RandomizationConfig, ROBUST_RANGES, "randomization")
+    for condition in draws:
+        drawn = condition.conditions()
+        for name in ("brightness", "contrast", "gamma", "noise_std", "blur_px", "vignette", "texture", "frame_repeat"):
+            low, high = getattr(ranges, name)
+            assert low <= getattr(drawn, name) <= high and getattr(drawn, name) != 1.0, name
+        assert set(drawn.camera_offsets) == set(CAMERA_KEYS) and drawn.camera_offsets["camera_pitch_deg"] != 0.0
+        assert drawn.colour_shift.shape[1] == 3 and (drawn.wheel_gain != 1.0).all()
+    assert {bool(c.sim) for c in draws} == {True, False}  # half on random roads
+    roads = [c.sim["track"] for c in draws if c.sim]
+    assert len({r["seed"] for r in roads}) == 15 and all(0.55 <= r["road_width_m"] <= 0.70 for r in roads)
+    # a draw's world is what the env then shows: its brightness and mount on every episode
+    bright = max(draws, key=lambda c: c.conditions().brightness)
+    env = RoadEnv(bright.sim_config())
+    env.sim.fixed_conditions = bright.conditions()
+    frame, _ = env.reset(seed=0)
+    plain, _ = RoadEnv(bright.sim_config()).reset(seed=0)
+    assert frame["camera"].mean() > plain["camera"].mean() + 15
