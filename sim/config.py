@@ -258,6 +258,7 @@ class RandomizationConfig:
     wheel_gain: tuple[float, float] = (1.0, 1.0)  # each wheel's speed multiplier
     wheel_bias_m_s: tuple[float, float] = (0.0, 0.0)  # each wheel's offset while it turns
     action_delay_steps: tuple[int, int] = (0, 0)  # control periods between a command and its effect
+    latency_s: tuple[float, float] = (0.0, 0.0)  # within a period, how long the wheels keep to the command before (at most a period)
     frame_repeat: tuple[float, float] = (0.0, 0.0)  # probability that a step delivers the previous frame again
     range_noise_m: tuple[float, float] = (0.0, 0.0)
     range_dropout: tuple[float, float] = (0.0, 0.0)  # probability that a beam reads nothing
@@ -270,7 +271,7 @@ class RandomizationConfig:
         "texture": (0.0, 128.0), "camera_height_m": (-1.0, 1.0), "camera_forward_m": (-0.5, 0.5),
         "camera_pitch_deg": (-60.0, 60.0), "camera_yaw_deg": (-90.0, 90.0), "camera_roll_deg": (-45.0, 45.0),
         "hfov_scale": (0.2, 2.0), "wheel_gain": (0.0, 3.0), "wheel_bias_m_s": (-0.5, 0.5),
-        "action_delay_steps": (0, 10), "frame_repeat": (0.0, 1.0), "range_noise_m": (0.0, 1.0), "range_dropout": (0.0, 1.0),
+        "action_delay_steps": (0, 10), "latency_s": (0.0, 1.0), "frame_repeat": (0.0, 1.0), "range_noise_m": (0.0, 1.0), "range_dropout": (0.0, 1.0),
     }  # fmt: skip
 
     def validate(self, path: str) -> None:
@@ -334,6 +335,12 @@ class SimConfig:
             f"must equal {path}.robot.wheel_base_m ({self.robot.wheel_base_m}): one robot, one wheel base",
         )
         self._check_actions_within_limits(path)
+        check(
+            self.randomization.latency_s[1] <= self.motion.period_s,
+            f"{path}.randomization.latency_s",
+            f"must not exceed one control period ({path}.motion.period_s = {self.motion.period_s} s), got {list(self.randomization.latency_s)}; "
+            "a longer latency is whole periods of action_delay_steps plus the rest here",
+        )
         check(
             self.restart.min_clearance_m > self.robot.body_radius_m,
             f"{path}.restart.min_clearance_m",

@@ -87,6 +87,10 @@ class Simulation:
         self._strengths = np.zeros(num_robots, STRENGTHS)
         self._strengths["pixel_noise"], self._strengths["range_noise_m"] = noise.pixel_std, noise.range_std_m
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
+        # Latency within a period: the first substeps of each period still head for the wheel
+        # speeds of the period before (each robot's count, from its conditions' latency_s)
+        self._latency_substeps = np.zeros(num_robots, np.int64)
+        self._wheel_targets = np.zeros((num_robots, 2))  # the last period's left and right targets, m/s
         # Auto exposure (config.exposure): each robot's gain on the nominal exposure, its speed, and
         # its palette before the camera's response, which the gain changes every frame
         self._exposure_gain = np.ones(num_robots)
@@ -153,6 +157,7 @@ class Simulation:
         self.progress[i] = 0.0
         self.episode_steps[i] = 0
         self._commands[i] = 0.0
+        self._wheel_targets[i] = 0.0
         self._has_last_image[i] = False
         cfg = self.config.exposure  # an auto exposure starts the episode settled for the light, a locked one at the nominal exposure
         self._exposure_gain[i] = np.clip(1.0 / self.conditions[i].brightness, cfg.min_gain, cfg.max_gain) if self._exposure_speed[i] > 0 else 1.0
@@ -184,6 +189,8 @@ class Simulation:
         self._strengths[i] = (conditions.noise_std + noise.pixel_std, conditions.vignette, conditions.blur_px, conditions.frame_repeat,
                               conditions.range_noise_m + noise.range_std_m, conditions.range_dropout, conditions.action_delay_steps)  # fmt: skip
         self._exposure_speed[i] = min(1.0, self.config.exposure.speed + conditions.exposure_speed)
+        substep_s = self.config.motion.period_s / self._substeps
+        self._latency_substeps[i] = min(self._substeps, round(conditions.latency_s / substep_s))
         self._uses = self._what_steps_use()
         self._effects.set_vignette(i, conditions.vignette)
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
@@ -207,6 +214,7 @@ class Simulation:
             "repeats": bool((s["frame_repeat"] > 0).any()),
             "ranges": bool((s["range_noise_m"] > 0).any() or (s["range_dropout"] > 0).any()),
             "exposure": bool((self._exposure_speed > 0).any()),
+            "latency": bool((self._latency_substeps > 0).any()),
         }
 
     def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
@@ -258,7 +266,10 @@ class Simulation:
             left = np.where(left != 0, left * gain[:, 0] + bias[:, 0], 0.0)
             right = np.where(right != 0, right * gain[:, 1] + bias[:, 1], 0.0)
         substeps = self.physics.substeps
-        left, right = self.wheels.ramp(left, right, cfg.motion.period_s / substeps, substeps)
+        if self._uses["latency"]:
+            left, right = self._late_wheels(left, right, cfg.motion.period_s / substeps, substeps)
+        else:
+            left, right = self.wheels.ramp(left, right, cfg.motion.period_s / substeps, substeps)
         collided = self.physics.drive(*wheels_to_twist(left, right, cfg.drive), cfg.motion.period_s)
         self.wheels.reset(collided)
         poses = self.physics.poses()
@@ -275,6 +286,17 @@ class Simulation:
         reward, paper = rewards(cfg.reward, far, backward, collided, delta)
         return StepResult(collided, far, reward, delta, paper, backward)
 
+    def _late_wheels(self, left: np.ndarray, right: np.ndarray, dt: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The wheel speeds over the period's substeps, (substeps, N) each, when commands arrive
+        late: robot i's wheels head for the last period's targets during its first
+        ``_latency_substeps[i]`` substeps, for ``left`` and ``right`` after them."""
+        targets = np.stack([left, right], axis=-1)
+        late = (np.arange(substeps)[:, None] < self._latency_substeps)[..., None]
+        heading_for = np.where(late, self._wheel_targets, targets)  # (substeps, N, 2)
+        self._wheel_targets = targets
+        speeds = np.array([self.wheels(*heading_for[k].T, dt) for k in range(substeps)])  # (substeps, 2, N)
+        return speeds[:, 0], speeds[:, 1]
+
     def snapshot(self) -> dict:
         """Everything that, with the robots' poses, decides what happens next (for checkpoints)."""
         return {
@@ -290,6 +312,7 @@ class Simulation:
             "last_images": self._last_images.copy(),
             "has_last_image": self._has_last_image.copy(),
             "exposure_gain": self._exposure_gain.copy(),
+            "wheel_targets": self._wheel_targets.copy(),
             "track": dataclasses.asdict(self.track.config),
         }
 
@@ -316,6 +339,7 @@ class Simulation:
             self._last_images = np.array(snapshot["last_images"], dtype=np.uint8)
             self._has_last_image = np.array(snapshot["has_last_image"], dtype=bool)
             self._exposure_gain = np.array(snapshot.get("exposure_gain", np.ones(self.num_robots)), dtype=np.float64)
+            self._wheel_targets = np.array(snapshot.get("wheel_targets", np.zeros((self.num_robots, 2))), dtype=np.float64)
 
     def advance_progress(self, poses: np.ndarray) -> np.ndarray:
         """Move each robot's place on the centre line to ``poses``; the signed metres gained."""

@@ -41,6 +41,7 @@ class Conditions:
     wheel_gain: np.ndarray = field(default_factory=lambda: np.ones(2))
     wheel_bias_m_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
     action_delay_steps: int = 0
+    latency_s: float = 0.0
     frame_repeat: float = 0.0
     range_noise_m: float = 0.0
     range_dropout: float = 0.0
@@ -85,6 +86,7 @@ def draw(config: RandomizationConfig, rng: np.random.Generator, num_classes: int
         range_noise_m=float(uniform("range_noise_m")),
         range_dropout=float(uniform("range_dropout")),
         exposure_speed=float(uniform("exposure_speed")),
+        latency_s=float(uniform("latency_s")) if config.latency_s[1] > 0 else 0.0,  # drawn last, and only when set: earlier seeds' draws stay
     )
     if config.chance < 1.0:
         _leave_some_at_identity(conditions, config.chance, rng)

@@ -99,6 +99,29 @@ def test_wheel_gain_curves_the_path_and_delay_postpones_a_command():
     assert np.hypot(*drive(Conditions(action_delay_steps=1), steps=2)[:2]) > 0.03
 
 
+def test_latency_within_a_period_holds_the_wheels_to_the_command_before_for_its_share_of_the_period():
+    def moves(conditions: Conditions, actions=(0, 0, 1, 1)) -> list[tuple[float, float]]:
+        """Metres from the start and radians turned after each step."""
+        env = RoadEnv(track="oval")
+        env.reset(seed=0)
+        env.sim.set_conditions(0, conditions)
+        _straight_start(env)
+        start, out = env.sim.poses()[0].copy(), []
+        for action in actions:
+            env.step(action)
+            pose = env.sim.poses()[0]
+            out.append((float(np.hypot(*(pose[:2] - start[:2]))), float(pose[2] - start[2])))
+        return out
+
+    on_time, late = moves(Conditions()), moves(Conditions(latency_s=0.08))  # 2 of a period's 5 substeps
+    assert 0.3 * on_time[0][0] < late[0][0] < 0.75 * on_time[0][0]  # from rest, the first command starts late
+    assert late[2][1] < 0 and abs(late[2][1]) < 0.75 * abs(on_time[2][1])  # the first turn does too
+    # a latency of a whole period is a one-period action delay
+    assert np.allclose(moves(Conditions(latency_s=0.2)), moves(Conditions(action_delay_steps=1)), rtol=0, atol=1e-9)
+    with pytest.raises(ConfigError, match=r"randomization.latency_s: must not exceed one control period \(sim.motion.period_s = 0.2 s\)"):
+        from_dict(SimConfig, {"randomization": {"latency_s": [0.0, 0.3]}}, "sim")
+
+
 def test_a_repeated_frame_is_the_previous_one_and_range_dropouts_read_nothing():
     env = RoadEnv()
     env.reset(seed=0)
@@ -313,7 +336,7 @@ def test_random_roads_change_with_the_episode_and_an_episodes_road_is_fixed_by_i
 
 
 def test_a_vector_env_on_random_roads_resumes_exactly_from_its_state():
-    config = from_dict(SimConfig, {"track": {"name": "random", "random_roads": 4}, "randomization": ROBUST_RANGES})
+    config = from_dict(SimConfig, {"track": {"name": "random", "random_roads": 4}, "randomization": {**ROBUST_RANGES, "latency_s": [0.0, 0.15]}})
     env = VectorRoadEnv(3, config)
     env.reset(seed=0)
     actions = np.random.default_rng(0).integers(0, 4, (120, 3))
