@@ -410,7 +410,7 @@ def cmd_robustness(args: argparse.Namespace) -> None:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UserError('--chart needs matplotlib, in the train extra: pip install "dqnbot[train]"') from None
-    suite = robustness.SUITES[args.suite]
+    suite = robustness.suite(args.suite)
     world = _sim_config(args) if args.config or args.track or args.robot else None  # None: the paper's
     with progress_bar(total=len(suite) * len(args.models), desc="robustness", unit="condition", disable=not sys.stderr.isatty()) as bar:
         rows = robustness.run_suite(args.models, suite, args.steps, args.seed, args.workers, progress=bar.update, world=world)

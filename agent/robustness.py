@@ -177,8 +177,13 @@ def random_worlds(count: int = 30, seed: int = 0) -> tuple[Condition, ...]:
     return tuple(worlds)
 
 
-DRAWS = random_worlds()
-SUITES = {"standard": SUITE, "edges": EDGES, "draws": DRAWS, "tiny": TINY}
+SUITES = {"standard": SUITE, "edges": EDGES, "draws": random_worlds, "tiny": TINY}  # the draws built when asked for: they import the simulator
+
+
+def suite(name: str) -> tuple[Condition, ...]:
+    """The named suite's conditions (a key of SUITES)."""
+    conditions = SUITES[name]
+    return conditions() if callable(conditions) else conditions
 
 
 def load_policy(target: str):

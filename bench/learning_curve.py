@@ -55,7 +55,7 @@ def robustness_of(run_dir: Path, suite: str, workers: int) -> dict:
     if done.exists() and done.stat().st_mtime >= (run_dir / "best.pt").stat().st_mtime:
         rows = json.loads(done.read_text())["rows"]
     else:
-        rows = robustness.run_suite([str(run_dir)], robustness.SUITES[suite], workers=workers)
+        rows = robustness.run_suite([str(run_dir)], robustness.suite(suite), workers=workers)
         robustness.write_json(rows, done)
     driven = sum(r["drives"] for r in rows)
     plain = next(r for r in rows if r["condition"] == "plain figure-8")

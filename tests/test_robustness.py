@@ -189,7 +189,7 @@ def test_the_draws_are_seeded_worlds_from_the_robust_ranges_everything_changed_a
     from sim.config import CAMERA_KEYS, RandomizationConfig
     from sim.randomization import ROBUST_RANGES
 
-    draws = robustness.SUITES["draws"]
+    draws = robustness.suite("draws")
     assert len(draws) == 30 and len({c.name for c in draws}) == 30
     assert [repr(c.conditions()) for c in robustness.random_worlds()] == [repr(c.conditions()) for c in draws]  # seeded
     assert repr(robustness.random_worlds(seed=1)[0].conditions()) != repr(draws[0].conditions())
