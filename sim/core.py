@@ -88,8 +88,7 @@ class Simulation:
         self._strengths["pixel_noise"], self._strengths["range_noise_m"] = noise.pixel_std, noise.range_std_m
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
         # Latency within a period: the first substeps of each period still head for the wheel
-        # speeds of the period before (each robot's count, from its conditions' latency_s)
-        self._latency_substeps = np.zeros(num_robots, np.int64)
+        # speeds of the period before (each robot's count in its strengths, from its latency_s)
         self._wheel_targets = np.zeros((num_robots, 2))  # the last period's left and right targets, m/s
         # Auto exposure (config.exposure): each robot's gain on the nominal exposure, its speed, and
         # its palette before the camera's response, which the gain changes every frame
@@ -185,12 +184,11 @@ class Simulation:
         """Robot ``i`` drives in ``conditions`` from now on (a robustness test sets them itself)."""
         self.conditions[i] = conditions
         self._wheel_gain[i], self._wheel_bias[i] = conditions.wheel_gain, conditions.wheel_bias_m_s
-        noise = self.config.noise
+        noise, substep_s = self.config.noise, self.config.motion.period_s / self._substeps
         self._strengths[i] = (conditions.noise_std + noise.pixel_std, conditions.vignette, conditions.blur_px, conditions.frame_repeat,
-                              conditions.range_noise_m + noise.range_std_m, conditions.range_dropout, conditions.action_delay_steps)  # fmt: skip
+                              conditions.range_noise_m + noise.range_std_m, conditions.range_dropout, conditions.action_delay_steps,
+                              min(self._substeps, round(conditions.latency_s / substep_s)))  # fmt: skip
         self._exposure_speed[i] = min(1.0, self.config.exposure.speed + conditions.exposure_speed)
-        substep_s = self.config.motion.period_s / self._substeps
-        self._latency_substeps[i] = min(self._substeps, round(conditions.latency_s / substep_s))
         self._uses = self._what_steps_use()
         self._effects.set_vignette(i, conditions.vignette)
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
@@ -214,7 +212,7 @@ class Simulation:
             "repeats": bool((s["frame_repeat"] > 0).any()),
             "ranges": bool((s["range_noise_m"] > 0).any() or (s["range_dropout"] > 0).any()),
             "exposure": bool((self._exposure_speed > 0).any()),
-            "latency": bool((self._latency_substeps > 0).any()),
+            "latency": bool((s["latency_substeps"] > 0).any()),
         }
 
     def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
@@ -289,9 +287,9 @@ class Simulation:
     def _late_wheels(self, left: np.ndarray, right: np.ndarray, dt: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
         """The wheel speeds over the period's substeps, (substeps, N) each, when commands arrive
         late: robot i's wheels head for the last period's targets during its first
-        ``_latency_substeps[i]`` substeps, for ``left`` and ``right`` after them."""
+        ``latency_substeps`` (of its strengths), for ``left`` and ``right`` after them."""
         targets = np.stack([left, right], axis=-1)
-        late = (np.arange(substeps)[:, None] < self._latency_substeps)[..., None]
+        late = (np.arange(substeps)[:, None] < self._strengths["latency_substeps"])[..., None]
         heading_for = np.where(late, self._wheel_targets, targets)  # (substeps, N, 2)
         self._wheel_targets = targets
         speeds = np.array([self.wheels(*heading_for[k].T, dt) for k in range(substeps)])  # (substeps, 2, N)

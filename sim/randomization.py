@@ -143,9 +143,9 @@ def _noise_bank(size: int) -> np.ndarray:
 
 
 # A robot's per-step strengths, (N,) arrays of one record per robot: what ImageEffects, the
-# range sensors, the frame repeats and the action delay read at each step.
+# range sensors, the frame repeats, the action delay and the latency (in physics substeps) read at each step.
 STRENGTHS = np.dtype([("pixel_noise", "f8"), ("vignette", "f8"), ("blur_px", "f8"), ("frame_repeat", "f8"),
-                      ("range_noise_m", "f8"), ("range_dropout", "f8"), ("action_delay", "i8")])  # fmt: skip
+                      ("range_noise_m", "f8"), ("range_dropout", "f8"), ("action_delay", "i8"), ("latency_substeps", "i8")])  # fmt: skip
 BLUR_MIN_PX = 0.05  # a blur narrower than this leaves the image as it is
 
 
