@@ -182,6 +182,57 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_fit_world(args: argparse.Namespace) -> None:
+    import time
+
+    import cv2
+    import numpy as np
+
+    from robot_bridge.tomlconfig import merge, read_toml, toml_text
+    from sim.fitting import TEXTURE_RMS, apply_fit, fit_world
+
+    if args.config and Path(args.config).resolve() == Path(args.out).resolve():
+        raise UserError(f"--out {args.out} is the config the fit starts from: choose another file, so that yours is kept")
+    frames, poses = [], []
+    for image, pose in args.frame:
+        try:
+            x, y, heading = _pose(pose)
+        except argparse.ArgumentTypeError as error:
+            raise UserError(f"--frame {image} {pose}: {error}") from None
+        if not Path(image).is_file():
+            raise UserError(f"{image}: no such image file")
+        frame = cv2.imread(image, cv2.IMREAD_COLOR)
+        if frame is None:
+            raise UserError(f"{image}: not a readable image")
+        frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+        poses.append((x, y, math.radians(heading)))
+    config = _sim_config(args)
+    fit_names = None if args.fit is None else () if args.fit == "none" else tuple(name.strip() for name in args.fit.split(","))
+    started = time.perf_counter()
+    fit = fit_world(config, frames, np.array(poses), fit_names)
+    camera = config.cameras[0]
+    h, w = frames[0].shape[:2]
+    print(f"fitted to {len(frames)} frame{'s' if len(frames) > 1 else ''} of {w}x{h} in {time.perf_counter() - started:.1f} s ({fit.evaluations} renders of each)")
+    if fit.mount:
+        print("  camera  " + ", ".join(f"{k} {getattr(camera, k):g} -> {v:g}" for k, v in fit.mount.items()))
+    print("  colours " + ", ".join(f"{k} {list(v)} ({100 * fit.shares[k]:.0f} % of the pixels)" for k, v in fit.colours.items()))
+    print(f"  the frames' spread about those colours: {fit.rms_before:.1f} levels (RMS) from the configured mount, {fit.rms_after:.1f} from the fitted one")
+    print(f"  the floor's gray levels spread {fit.floor_spread:.1f} (RMS): at most [sim.appearance] texture = {fit.floor_spread / TEXTURE_RMS:.0f}, "
+          "if that is the floor's pattern and not the camera's noise (not written)")
+    print(f"  mean gray {fit.mean_gray:.1f}: [sim.exposure] target_gray, if the camera runs auto exposure")
+    data = read_toml(args.config) if args.config else {}
+    if args.track:
+        from sim.track import track_overrides
+
+        data = merge(data, {"sim": {"track": track_overrides(args.track)}})
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sources = ", ".join(f"{image} at {pose}" for image, pose in args.frame)
+    out.write_text(f"# The simulator fitted by dqnbot fit-world to {sources}\n" + toml_text(apply_fit(data, fit)))
+    first_image, first_pose = args.frame[0]
+    print(f"wrote {out}; compare: dqnbot sim-view --config {out} --compare {first_image} --pose {first_pose} -o compare.png")
+
+
 def cmd_eval(args: argparse.Namespace) -> None:
     import json
 
@@ -612,6 +663,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default="front", help="camera_name in the file (default front)")
     p.add_argument("--out", "-o", default="camera.yaml", help="YAML to write (default camera.yaml)")
     p.set_defaults(func=cmd_calibrate_camera)
+
+    p = command(
+        "fit-world",
+        help="fit the simulator's colours and camera mount to frames from your robot's camera at known poses",
+        description="Set the robot on the real track at measured poses and save a frame of its camera at each "
+        "(at the capture resolution, not the 50x30 the bridge sends). From the configured world (--config), the fit "
+        "moves the camera's mount until the simulator's view from each pose lines up with the frame, and takes "
+        "the floor's, line's, walls' (and the robot's body's and what is over the walls') colours from the frames. "
+        "Writes the config with the fitted values; everything else in it is kept (its comments are not).",
+    )
+    p.add_argument("--frame", nargs=2, action="append", required=True, metavar=("IMAGE", "X,Y,HEADING"),
+                   help="a frame and the pose it was taken at (metres from the arena's corner, degrees from +x); "
+                   "repeat for more frames: three or four from different places fit best")  # fmt: skip
+    p.add_argument("--config", metavar="FILE.toml", help="the world to start from: a [sim] table (default: the paper's)")
+    p.add_argument("--track", help="the track the frames show, if not the config's: figure8, oval or random:SEED")
+    p.add_argument("--fit", metavar="LIST", help="the camera values to fit, comma-separated, of height, forward, pitch, yaw, roll "
+                   "and hfov (an uncalibrated lens's field of view); default height,pitch,yaw,roll and, for a lens without a calibration, "
+                   "hfov; none: the colours alone")  # fmt: skip
+    p.add_argument("--out", "-o", default="fitted.toml", help="config to write (default fitted.toml)")
+    p.set_defaults(func=cmd_fit_world)
 
     p = command(
         "eval",

@@ -9,8 +9,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agent.runs import RunSpec, check_engine, progress_of, run_on, toml_text
+from agent.runs import RunSpec, check_engine, progress_of, run_on
 from robot_bridge.errors import UserError
+from robot_bridge.tomlconfig import toml_text
 
 __all__ = ["BUDGETS", "METHODS", "RunSpec", "method_of", "progress_of", "reproduce", "run_specs"]
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robot_bridge.errors import UserError
+from robot_bridge.tomlconfig import toml_text
 
 ENGINES = ("local", "ray")
 
@@ -62,14 +63,6 @@ def progress_of(run: RunSpec) -> dict:
         return json.loads((run.folder / "progress.json").read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return {"step": 0, "total": None, "done": False}
-
-
-def toml_text(overrides: dict, prefix: str = "") -> str:
-    """A tiny TOML writer for nested tables of scalars and lists of scalars."""
-    scalars = [f"{k} = {json.dumps(v)}" for k, v in overrides.items() if not isinstance(v, dict)]
-    tables = [toml_text(v, f"{prefix}{k}.") for k, v in overrides.items() if isinstance(v, dict)]
-    head = [f"[{prefix[:-1]}]"] if prefix and scalars else []
-    return "\n".join(head + scalars + tables) + "\n"
 
 
 def prepare(runs: list[RunSpec]) -> dict[RunSpec, int]:

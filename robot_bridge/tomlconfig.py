@@ -9,6 +9,7 @@ dotted field path, e.g. ``sim.cameras[0].hfov_deg: must be in (0, 180), got 200`
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 import types
 import typing
@@ -136,6 +137,25 @@ def read_toml(file: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{file}: no such config file") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"{file}: not valid TOML ({error})") from None
+
+
+def toml_text(data: dict[str, Any], prefix: str = "") -> str:
+    """A tiny TOML writer for nested tables of scalars and lists of scalars, and arrays of such
+    tables (``[[sim.cameras]]``): what ``read_toml`` reads back as ``data``."""
+
+    def is_array_of_tables(value: Any) -> bool:
+        return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+
+    def body(table: dict[str, Any], prefix: str) -> list[str]:
+        scalars = [f"{k} = {json.dumps(v)}" for k, v in table.items() if not isinstance(v, dict) and not is_array_of_tables(v)]
+        tables = [toml_text(v, f"{prefix}{k}.") for k, v in table.items() if isinstance(v, dict)]
+        arrays = [f"[[{prefix}{k}]]\n" + "\n".join(body(entry, f"{prefix}{k}.")) for k, v in table.items() if is_array_of_tables(v) for entry in v]
+        return scalars + [t.rstrip("\n") for t in tables + arrays if t.strip()]
+
+    lines = body(data, prefix)
+    has_scalars = any(not isinstance(v, dict) and not is_array_of_tables(v) for v in data.values())
+    head = [f"[{prefix[:-1]}]"] if prefix and has_scalars else []
+    return "\n".join(head + lines) + "\n"
 
 
 def load_toml(cls: type[T], file: str | Path, table: str | None = None) -> T:
