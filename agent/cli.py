@@ -516,6 +516,17 @@ def cmd_bridge(args: argparse.Namespace) -> None:
         if not check(config, hardware_factory):
             raise UserError("hardware check failed")
         return
+    if args.snapshot:
+        from robot_bridge.bridge import snapshots
+        from robot_bridge.drivers import open_camera
+        from robot_bridge.fake import fake_camera
+
+        camera = fake_camera(config.camera, args.camera_source) if args.fake_hardware else open_camera(config.camera)
+        try:
+            snapshots(camera, config.camera, Path(args.snapshot))
+        finally:
+            camera.close()
+        return
     options = SessionOptions.from_args(args)
     options.check_camera_images((config.camera.height, config.camera.width, 3))
     stop = _stop_on_signals()
@@ -878,6 +889,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", metavar="robot.toml", help="pins, buses, geometry and limits (default: docs/hardware.md's wiring)")
     p.add_argument("--check", action="store_true", help="list the hardware found and a few live readings, then exit (motors stay still)")
+    p.add_argument("--snapshot", metavar="FOLDER", help="save frames as the camera captures them (not shrunk) into FOLDER, one each "
+                   "time you press Enter, for dqnbot calibrate-camera and fit-world; type the pose first to get the fit-world "
+                   "command; nothing else runs")  # fmt: skip
     p.add_argument("--fake-hardware", action="store_true", help="try it before you wire it: gpiozero's mock pins (with PWM) for the motors, "
                    "a fake camera and range sensors; the status line shows the duty cycles the motors would get")
     p.add_argument("--camera-source", metavar="VIDEO|FOLDER", help="with --fake-hardware: frames from a video file or a folder of images (default: a synthetic road)")

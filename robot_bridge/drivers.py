@@ -20,6 +20,8 @@ from robot_bridge.errors import UserError
 class Camera(Protocol):
     def read(self) -> np.ndarray: ...  # (height, width, 3) uint8 RGB at the protocol size
 
+    def capture(self) -> np.ndarray: ...  # uint8 RGB as the sensor delivers it, before the shrink (for calibration and fitting)
+
     def close(self) -> None: ...
 
 
@@ -43,6 +45,13 @@ class HardwareError(UserError):
 
 # --- camera ------------------------------------------------------------------------------
 
+QUEUED_FRAMES = 4  # V4L2's default queue
+
+
+def shrunk(frame: np.ndarray, config: CameraConfig) -> np.ndarray:
+    """A captured frame at the protocol size: INTER_AREA, as the simulator shrinks its capture."""
+    return cv2.resize(frame, (config.width, config.height), interpolation=cv2.INTER_AREA)
+
 
 class OpenCvCamera:
     """A V4L2 device index, a video file or a stream URL, shrunk to the protocol size with INTER_AREA."""
@@ -50,22 +59,30 @@ class OpenCvCamera:
     def __init__(self, config: CameraConfig):
         self.config = config
         source: int | str = int(config.source) if config.source.isdigit() else config.source
-        self.capture = cv2.VideoCapture(source)
-        if not self.capture.isOpened():
+        self.video = cv2.VideoCapture(source)
+        if not self.video.isOpened():
             raise HardwareError(f"camera: cannot open {config.source!r}")
-        if isinstance(source, int):
-            self.capture.set(cv2.CAP_PROP_FRAME_WIDTH, config.capture_width)
-            self.capture.set(cv2.CAP_PROP_FRAME_HEIGHT, config.capture_height)
+        self.live = isinstance(source, int)  # a device, whose driver keeps a few frames queued
+        if self.live:
+            self.video.set(cv2.CAP_PROP_FRAME_WIDTH, config.capture_width)
+            self.video.set(cv2.CAP_PROP_FRAME_HEIGHT, config.capture_height)
 
-    def read(self) -> np.ndarray:
-        ok, frame = self.capture.read()
+    def _bgr(self) -> np.ndarray:
+        ok, frame = self.video.read()
         if not ok:
             raise HardwareError(f"camera: no frame from {self.config.source!r}")
-        small = cv2.resize(frame, (self.config.width, self.config.height), interpolation=cv2.INTER_AREA)
-        return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+        return frame
+
+    def read(self) -> np.ndarray:
+        return cv2.cvtColor(shrunk(self._bgr(), self.config), cv2.COLOR_BGR2RGB)
+
+    def capture(self) -> np.ndarray:
+        for _ in range(QUEUED_FRAMES if self.live else 0):  # a still of now, not of when the queue filled
+            self.video.grab()
+        return cv2.cvtColor(self._bgr(), cv2.COLOR_BGR2RGB)
 
     def close(self) -> None:
-        self.capture.release()
+        self.video.release()
 
 
 class Picamera2Camera:
@@ -83,9 +100,10 @@ class Picamera2Camera:
         self.camera.start()
 
     def read(self) -> np.ndarray:
-        frame = self.camera.capture_array()  # RGB888 arrives in BGR byte order
-        small = cv2.resize(frame, (self.config.width, self.config.height), interpolation=cv2.INTER_AREA)
-        return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+        return cv2.cvtColor(shrunk(self.camera.capture_array(), self.config), cv2.COLOR_BGR2RGB)  # RGB888 arrives in BGR byte order
+
+    def capture(self) -> np.ndarray:
+        return cv2.cvtColor(self.camera.capture_array(), cv2.COLOR_BGR2RGB)
 
     def close(self) -> None:
         self.camera.stop()

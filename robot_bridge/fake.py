@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from robot_bridge.config import CameraConfig, RobotConfig
-from robot_bridge.drivers import GpioDriveTrain, HardwareError, OpenCvCamera
+from robot_bridge.drivers import GpioDriveTrain, HardwareError, OpenCvCamera, shrunk
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
@@ -27,7 +27,12 @@ class SyntheticCamera:
         self.config, self.frame = config, 0
 
     def read(self) -> np.ndarray:
-        h, w = self.config.height, self.config.width
+        return self._draw(self.config.width, self.config.height)
+
+    def capture(self) -> np.ndarray:
+        return self._draw(self.config.capture_width, self.config.capture_height)
+
+    def _draw(self, w: int, h: int) -> np.ndarray:
         image = np.zeros((h, w, 3), np.uint8)
         image[h // 3 :] = 128
         centre = w / 2 + 0.15 * w * np.sin(self.frame / 20)
@@ -49,10 +54,13 @@ class FolderCamera:
         files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
             raise HardwareError(f"camera: no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
-        size = (config.width, config.height)
-        self.frames = cycle([cv2.cvtColor(cv2.resize(cv2.imread(str(f)), size, interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB) for f in files])
+        self.config = config
+        self.frames = cycle([cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB) for f in files])
 
     def read(self) -> np.ndarray:
+        return shrunk(next(self.frames), self.config)
+
+    def capture(self) -> np.ndarray:
         return next(self.frames).copy()
 
     def close(self) -> None:
@@ -62,12 +70,12 @@ class FolderCamera:
 class LoopingVideoCamera(OpenCvCamera):
     """A video file that starts over at its end."""
 
-    def read(self) -> np.ndarray:
+    def _bgr(self) -> np.ndarray:
         try:
-            return super().read()
+            return super()._bgr()
         except HardwareError:
-            self.capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
-            return super().read()
+            self.video.set(cv2.CAP_PROP_POS_FRAMES, 0)
+            return super()._bgr()
 
 
 class ScriptedRanges:

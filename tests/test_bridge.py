@@ -16,6 +16,7 @@ from robot_bridge.actions import MotionConfig
 from robot_bridge.bridge import Bridge, check, open_hardware
 from robot_bridge.config import CameraConfig, DriveConfig, MotorConfig, RangeSensorsConfig, RobotConfig
 from robot_bridge.drivers import GpioDriveTrain, HcSr04Array, OpenCvCamera, Vl53l0xArray
+from robot_bridge.fake import LoopingVideoCamera
 from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
 from robot_bridge.session import SessionOptions, open_session
 from robot_bridge.tomlconfig import ConfigError, from_dict
@@ -226,20 +227,11 @@ def _hardware(video, factory, distances=(300,) * 8):
     return config, open_hardware(config, pin_factory=factory, i2c_bus=bus)
 
 
-class LoopingCamera(OpenCvCamera):
-    def read(self):
-        try:
-            return super().read()
-        except Exception:
-            self.capture.set(cv2.CAP_PROP_POS_FRAMES, 0)
-            return super().read()
-
-
 @pytest.fixture
 def bridge(endpoint, video):
     factory = MockFactory(pin_class=MockPWMPin)
     config, hardware = _hardware(video, factory)
-    hardware.camera = LoopingCamera(config.camera)
+    hardware.camera = LoopingVideoCamera(config.camera)
     session = open_session(SessionOptions(listen=(endpoint,)))
     node = Bridge(session, protocol.Keys(), config, hardware, status_every_s=0)
     stop = threading.Event()
@@ -398,7 +390,7 @@ def test_only_the_runtimes_credentials_may_drive(endpoint, video, tmp_path):
 
     factory = MockFactory(pin_class=MockPWMPin)
     config, hardware = _hardware(video, factory)
-    hardware.camera = LoopingCamera(config.camera)
+    hardware.camera = LoopingVideoCamera(config.camera)
     pins = [factory.pin(p) for p in config.motors.left_pins + config.motors.right_pins]
     session = open_session(SessionOptions(listen=(endpoint,), zenoh_config=bridge_config))
     node = Bridge(session, protocol.Keys(), config, hardware, status_every_s=0)
@@ -490,3 +482,44 @@ def test_fake_hardware_reads_a_folder_of_images_and_scripted_ranges(tmp_path):
         hardware.drive.set(0.5, -0.25)
     finally:
         hardware.close()
+
+
+def test_a_camera_captures_at_its_own_size_and_reads_at_the_protocol_size(video, monkeypatch):
+    import sys
+    import types
+
+    from robot_bridge.drivers import open_camera
+
+    camera = OpenCvCamera(CameraConfig(source=video))
+    assert camera.capture().shape == (240, 320, 3) and camera.read().shape == (30, 50, 3)
+    assert camera.capture()[:10, :, 0].mean() > 150  # RGB order, as read gives
+    camera.close()
+    monkeypatch.setitem(sys.modules, "picamera2", types.SimpleNamespace(Picamera2=FakePicamera2))
+    camera = open_camera(CameraConfig(source="picamera2", capture_width=640, capture_height=480))
+    frame = camera.capture()
+    assert frame.shape == (480, 640, 3) and frame[..., 0].mean() == 200 and frame[..., 2].mean() == 0
+    camera.close()
+
+
+def test_snapshots_save_captured_frames_numbered_on_and_print_the_fit_world_command(tmp_path, monkeypatch, capsys):
+    import io
+
+    from agent.cli import main
+
+    source = tmp_path / "camera"
+    source.mkdir()
+    for k, value in enumerate((40, 200)):
+        cv2.imwrite(str(source / f"{k}.png"), np.full((240, 320, 3), value, np.uint8))
+    out = tmp_path / "frames"
+    argv = ["bridge", "--fake-hardware", "--camera-source", str(source), "--snapshot", str(out)]
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n1.5,1.5,45\n1.5,north\nq\n\n"))
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["frame-000.png", "frame-001.png"]
+    assert [int(cv2.imread(str(out / f"frame-00{k}.png")).mean()) for k in (0, 1)] == [40, 200]
+    assert cv2.imread(str(out / "frame-000.png")).shape == (240, 320, 3)  # as captured, not shrunk
+    assert "not a pose: '1.5,north'" in printed and "saved 2 frames" in printed
+    assert f"dqnbot fit-world --config YOUR-WORLD.toml --frame {out / 'frame-001.png'} 1.5,1.5,45" in printed
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n"))  # again: numbered on, nothing overwritten
+    assert main(argv) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["frame-000.png", "frame-001.png", "frame-002.png"]
