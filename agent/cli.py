@@ -182,6 +182,9 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> None:
     )
 
 
+EXPOSURE_CHANGE = 1.15  # fit-world warns where the floor is this much brighter in one frame than in another
+
+
 def cmd_fit_world(args: argparse.Namespace) -> None:
     import time
 
@@ -220,6 +223,10 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
     print(f"  the floor's gray levels spread {fit.floor_spread:.1f} (RMS): at most [sim.appearance] texture = {fit.floor_spread / TEXTURE_RMS:.0f}, "
           "if that is the floor's pattern and not the camera's noise (not written)")
     print(f"  mean gray {fit.mean_gray:.1f}: [sim.exposure] target_gray, if the camera runs auto exposure")
+    grays = [g for g in fit.floor_grays if math.isfinite(g)]
+    if grays and max(grays) > EXPOSURE_CHANGE * min(grays):
+        print(f"  warning: the floor's mean gray differs between the frames ({', '.join(f'{g:.0f}' for g in fit.floor_grays)}): "
+              "was the exposure locked? The colours are means over all of them")  # fmt: skip
     data = read_toml(args.config) if args.config else {}
     if args.track:
         from sim.track import track_overrides

@@ -64,6 +64,7 @@ class WorldFit:
     rms_after: float  # the fitted mount
     mean_gray: float  # the frames' mean luma: an auto exposure's target_gray
     floor_spread: float  # RMS of the floor's gray levels about their mean: its pattern, and the camera's noise
+    floor_grays: tuple[float, ...]  # each frame's mean gray over its floor
     evaluations: int  # renders of every frame the search made
 
 
@@ -125,6 +126,11 @@ class _Frames:
                 means[k], spreads[k] = self.pixels[own].mean(axis=0), (self.pixels[own] @ LUMA).std()
         return means, spreads
 
+    def floor_grays(self, classes: np.ndarray) -> list[float]:
+        """Each frame's mean gray level over its floor: they differ where the exposure changed between frames."""
+        gray = (self.pixels @ LUMA).reshape(classes.shape)
+        return [float(g[c == FLOOR].mean()) if (c == FLOOR).any() else math.nan for g, c in zip(gray, classes)]
+
 
 def fit_world(config: SimConfig, frames: list[np.ndarray], poses: np.ndarray, fit: tuple[str, ...] | None = None) -> WorldFit:
     """Fit ``config``'s camera mount (the values named in ``fit``, of MOUNT_VALUES; by default
@@ -184,6 +190,7 @@ def fit_world(config: SimConfig, frames: list[np.ndarray], poses: np.ndarray, fi
         rms_after=rms_after,
         mean_gray=real.mean_gray,
         floor_spread=float(spreads[FLOOR]),
+        floor_grays=tuple(real.floor_grays(fitted)),
         evaluations=evaluations,
     )
 

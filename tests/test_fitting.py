@@ -97,6 +97,7 @@ def test_fit_world_writes_a_config_that_keeps_the_rest_of_the_world(tmp_path, ca
     assert main(["fit-world", *args, "--config", str(start), "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "camera  height_m 0.2 -> " in printed and "pitch_deg 30 -> " in printed and f"wrote {out}" in printed
+    assert "warning" not in printed  # one exposure for all the frames
     fitted = load_toml(SimConfig, out, "sim")
     assert fitted.exposure.speed == 0.5 and fitted.cameras[0].capture_width == 320
     assert fitted.cameras[0].pitch_deg == pytest.approx(26.5, abs=0.6)
@@ -113,3 +114,18 @@ def test_fit_world_writes_a_config_that_keeps_the_rest_of_the_world(tmp_path, ca
 def test_toml_text_writes_arrays_of_tables_that_read_back():
     data = {"sim": {"max_episode_steps": 5, "appearance": {"floor_rgb": [1, 2, 3]}, "cameras": [{"name": "left", "yaw_deg": 30.0}, {"name": "right"}]}}
     assert tomllib.loads(toml_text(data)) == data
+
+
+def test_frames_of_another_exposure_are_pointed_out(tmp_path, capsys):
+    frames, poses = robot_frames(ROBOT_WORLD)
+    frames[1] = np.clip(frames[1] * 1.4, 0, 255).astype(np.uint8)  # the auto exposure opened up for this one
+    args = []
+    for k, (frame, (x, y, heading)) in enumerate(zip(frames, poses)):
+        cv2.imwrite(str(tmp_path / f"frame{k}.png"), frame[..., ::-1])
+        args += ["--frame", str(tmp_path / f"frame{k}.png"), f"{x:.4f},{y:.4f},{math.degrees(heading):.3f}"]
+    start = tmp_path / "start.toml"
+    start.write_text("[[sim.cameras]]\ncapture_width = 320\ncapture_height = 192\n")
+    assert main(["fit-world", *args, "--config", str(start), "--fit", "none", "-o", str(tmp_path / "fitted.toml")]) == 0
+    assert "warning: the floor's mean gray differs between the frames" in capsys.readouterr().out
+    fit = fit_world(paper_camera(), frames, poses, ())
+    assert fit.floor_grays[1] == pytest.approx(1.4 * fit.floor_grays[0], rel=0.05)
