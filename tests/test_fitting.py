@@ -37,6 +37,15 @@ def robot_frames(world: dict, places=PLACES, blur_px=1.0, noise=5.0, seed=0) -> 
     return frames, poses
 
 
+def frame_arguments(folder, frames, poses) -> list[str]:
+    """The frames saved as PNGs in ``folder``, as fit-world's --frame arguments."""
+    args = []
+    for k, (frame, (x, y, heading)) in enumerate(zip(frames, poses)):
+        cv2.imwrite(str(folder / f"frame{k}.png"), frame[..., ::-1])
+        args += ["--frame", str(folder / f"frame{k}.png"), f"{x:.4f},{y:.4f},{math.degrees(heading):.3f}"]
+    return args
+
+
 def paper_camera(**changes) -> SimConfig:
     return from_dict(SimConfig, {"cameras": [{"capture_width": 320, "capture_height": 192, **changes}]})
 
@@ -86,11 +95,7 @@ def test_what_a_fit_cannot_use_is_refused_with_the_reason(config, frame_shape, f
 
 
 def test_fit_world_writes_a_config_that_keeps_the_rest_of_the_world(tmp_path, capsys):
-    frames, poses = robot_frames(ROBOT_WORLD)
-    args = []
-    for k, (frame, (x, y, heading)) in enumerate(zip(frames, poses)):
-        cv2.imwrite(str(tmp_path / f"frame{k}.png"), frame[..., ::-1])
-        args += ["--frame", str(tmp_path / f"frame{k}.png"), f"{x:.4f},{y:.4f},{math.degrees(heading):.3f}"]
+    args = frame_arguments(tmp_path, *robot_frames(ROBOT_WORLD))
     start = tmp_path / "start.toml"
     start.write_text('[sim.exposure]\nspeed = 0.5\n[[sim.cameras]]\nname = "front"\ncapture_width = 320\ncapture_height = 192\nhfov_deg = 64.0\n')
     out = tmp_path / "fitted.toml"
@@ -119,10 +124,7 @@ def test_toml_text_writes_arrays_of_tables_that_read_back():
 def test_frames_of_another_exposure_are_pointed_out(tmp_path, capsys):
     frames, poses = robot_frames(ROBOT_WORLD)
     frames[1] = np.clip(frames[1] * 1.4, 0, 255).astype(np.uint8)  # the auto exposure opened up for this one
-    args = []
-    for k, (frame, (x, y, heading)) in enumerate(zip(frames, poses)):
-        cv2.imwrite(str(tmp_path / f"frame{k}.png"), frame[..., ::-1])
-        args += ["--frame", str(tmp_path / f"frame{k}.png"), f"{x:.4f},{y:.4f},{math.degrees(heading):.3f}"]
+    args = frame_arguments(tmp_path, frames, poses)
     start = tmp_path / "start.toml"
     start.write_text("[[sim.cameras]]\ncapture_width = 320\ncapture_height = 192\n")
     assert main(["fit-world", *args, "--config", str(start), "--fit", "none", "-o", str(tmp_path / "fitted.toml")]) == 0
