@@ -141,11 +141,12 @@ def cmd_sim_view(args: argparse.Namespace) -> None:
 
 
 def _pose(text: str) -> tuple[float, float, float]:
+    from robot_bridge.snapshot import parse_pose
+
     try:
-        x, y, heading = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y,HEADING (metres, metres, degrees), got {text!r}") from None
-    return x, y, heading
+        return parse_pose(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _distances(text: str) -> tuple[float, ...]:
@@ -524,7 +525,7 @@ def cmd_bridge(args: argparse.Namespace) -> None:
             raise UserError("hardware check failed")
         return
     if args.snapshot:
-        from robot_bridge.bridge import snapshots
+        from robot_bridge.snapshot import snapshots
         from robot_bridge.drivers import open_camera
         from robot_bridge.fake import fake_camera
 

@@ -14,14 +14,10 @@ import math
 import sys
 import time
 import warnings
-from collections.abc import Iterable
 from dataclasses import dataclass
-from pathlib import Path
-
-import cv2
 
 from robot_bridge import protocol
-from robot_bridge.config import CameraConfig, RobotConfig
+from robot_bridge.config import RobotConfig
 from robot_bridge.drivers import Camera, DriveTrain, HardwareError, RangeArray
 from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
 from robot_bridge.node import Node, StatusLine, decode_incoming
@@ -228,48 +224,4 @@ def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -
     return ok
 
 
-def snapshots(camera: Camera, config: CameraConfig, folder: Path, lines: Iterable[str] | None = None, out=None) -> list[Path]:
-    """``dqnbot bridge --snapshot``: a frame as the camera captures it, before the shrink, for
-    each line read (Enter, or the pose the robot stands at, X,Y,HEADING), until "q" or the end of
-    the input. Frames are numbered on from those already in ``folder``; none is overwritten.
-    Prints the ``dqnbot fit-world`` command for the frames given a pose."""
-    lines, out = sys.stdin if lines is None else lines, sys.stdout if out is None else out
-    folder.mkdir(parents=True, exist_ok=True)
-    taken = [int(p.stem.partition("-")[2]) for p in folder.glob("frame-*.png") if p.stem.partition("-")[2].isdigit()]
-    number = max(taken, default=-1) + 1
-    print("Enter: save a frame; X,Y,HEADING then Enter: save one taken at that pose (metres, metres, degrees); q: stop", file=out, flush=True)
-    if config.source == "picamera2" and config.auto_exposure:
-        print("the camera's auto exposure is on: for dqnbot fit-world lock it ([camera] auto_exposure = false)", file=out)
-    saved, posed = [], []
-    for line in lines:
-        answer = line.strip()
-        if answer.lower() == "q":
-            break
-        pose = _pose(answer) if answer else None
-        if answer and pose is None:
-            print(f"not a pose: {answer!r} (X,Y,HEADING, e.g. 1.5,1.5,45); no frame saved", file=out, flush=True)
-            continue
-        frame = camera.capture()
-        path = folder / f"frame-{number:03d}.png"
-        number += 1
-        if not cv2.imwrite(str(path), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"could not write {path}")
-        saved.append(path)
-        if pose is not None:
-            posed.append(f"--frame {path} {answer}")
-        print(f"{path}: {frame.shape[1]}x{frame.shape[0]}" + (f" at {answer}" if pose else ""), file=out, flush=True)
-    print(f"saved {len(saved)} frames in {folder}", file=out)
-    if posed:
-        print("fit the simulator to them: dqnbot fit-world --config YOUR-WORLD.toml " + " ".join(posed), file=out)
-    return saved
-
-
-def _pose(text: str) -> tuple[float, float, float] | None:
-    try:
-        x, y, heading = (float(v) for v in text.split(","))
-    except ValueError:
-        return None
-    return (x, y, heading) if all(math.isfinite(v) for v in (x, y, heading)) else None
-
-
-__all__ = ["Bridge", "Hardware", "check", "open_hardware", "snapshots"]
+__all__ = ["Bridge", "Hardware", "check", "open_hardware"]
