@@ -24,6 +24,7 @@ test-fast: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim_throughput.py
+	$(BIN)/python bench/fit_world.py
 	$(BIN)/python bench/learner_throughput.py
 	$(BIN)/python bench/zenoh_loop.py
 	$(BIN)/python bench/runtime_latency.py

@@ -212,11 +212,13 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
         poses.append((x, y, math.radians(heading)))
     config = _sim_config(args)
     fit_names = None if args.fit is None else () if args.fit == "none" else tuple(name.strip() for name in args.fit.split(","))
+    h, w = frames[0].shape[:2]
+    frames_text = f"{len(frames)} frame{'s' if len(frames) > 1 else ''} of {w}x{h}"
+    print(f"fitting the simulator to {frames_text} (a few seconds a frame)", flush=True)
     started = time.perf_counter()
     fit = fit_world(config, frames, np.array(poses), fit_names)
     camera = config.cameras[0]
-    h, w = frames[0].shape[:2]
-    print(f"fitted to {len(frames)} frame{'s' if len(frames) > 1 else ''} of {w}x{h} in {time.perf_counter() - started:.1f} s ({fit.evaluations} renders of each)")
+    print(f"fitted to {frames_text} in {time.perf_counter() - started:.1f} s ({fit.evaluations} renders of each)")
     if fit.mount:
         print("  camera  " + ", ".join(f"{k} {getattr(camera, k):g} -> {v:g}" for k, v in fit.mount.items()))
     print("  colours " + ", ".join(f"{k} {list(v)} ({100 * fit.shares[k]:.0f} % of the pixels)" for k, v in fit.colours.items()))
@@ -694,7 +696,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--frame", nargs=2, action="append", required=True, metavar=("IMAGE", "X,Y,HEADING"),
                    help="a frame and the pose it was taken at (metres from the arena's corner, degrees from +x); "
-                   "repeat for more frames: three or four from different places fit best")  # fmt: skip
+                   "repeat for more frames: six or more from different places, as each pose's errors go into the mount")  # fmt: skip
     p.add_argument("--config", metavar="FILE.toml", help="the world to start from: a [sim] table (default: the paper's)")
     p.add_argument("--track", help="the track the frames show, if not the config's: figure8, oval or random:SEED")
     p.add_argument("--fit", metavar="LIST", help="the camera values to fit, comma-separated, of height, forward, pitch, yaw, roll "

@@ -4,8 +4,8 @@ from frames that camera took at known poses on the real track.
 For a candidate mount the simulator renders each frame's classes (wall, floor, line, the
 robot's body, sky) from its pose; each class's colour is then the mean of the real pixels it
 covers, and what is left, the real pixels' spread about their class's colour (RMS, in levels
-of 0-255), is the mount's error. A pattern search (Hooke and Jeeves's) moves the mount to
-lower it, so the colours need no first guess and the mount only a rough one:
+of 0-255), is the mount's error. A pattern search (Hooke and Jeeves's), started again from
+jumps either way of each value, moves the mount to lower it, so the colours need no first guess and the mount only a rough one:
 the configured one, within a few centimetres and degrees.
 """
 
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from robot_bridge.errors import UserError
-from sim.camera import BODY, NUM_CLASSES, SKY, TEXTURE_LEVELS, Camera
+from sim.camera import BODY, NUM_CLASSES, SKY, TEXTURE_LEVELS, Camera, CameraRig
 from sim.config import CameraConfig, SimConfig
 from sim.core import LUMA
 from sim.track import FLOOR, LINE, WALL, build_track
@@ -47,6 +47,7 @@ MOUNT_VALUES = {
     "hfov": MountValue("hfov_deg", 3.0, 0.05, 25.0),
 }
 LATE_VALUES = ("forward", "hfov")
+HOP = 2.0  # first steps, either way of each value, that the search starts again from
 DEFAULT_FIT = ("height", "pitch", "yaw", "roll")  # and hfov where the lens is not calibrated: its field of view is a guess
 COLOUR_FIELDS = {WALL: "wall_rgb", FLOOR: "floor_rgb", LINE: "line_rgb", BODY: "body_rgb", SKY: "sky_rgb"}
 MIN_SHARE = 0.005  # a class seen in fewer of the pixels keeps its configured colour
@@ -171,12 +172,7 @@ def fit_world(config: SimConfig, frames: list[np.ndarray], poses: np.ndarray, fi
         return real.spread(classes(mount))[0]
 
     rms_before = error(start)
-    # The field of view and the forward offset trade against the angles and the height: they
-    # join the search once those are close.
-    first = [n for n in fit if n not in LATE_VALUES]
-    mount = _pattern_search(error, start, {MOUNT_VALUES[n].field: MOUNT_VALUES[n] for n in first}, limits, rms_before) if first else start
-    if len(first) < len(fit):
-        mount = _pattern_search(error, mount, {MOUNT_VALUES[n].field: MOUNT_VALUES[n] for n in fit}, limits, error(mount))
+    mount = _fit_mount(error, start, fit, limits, rms_before)
     fitted = classes(mount)
     rms_after, _, counts = real.spread(fitted)
     means, spreads = real.colours(fitted)
@@ -202,7 +198,31 @@ def _limits(value: MountValue, start: float) -> tuple[float, float]:
     return max(low, floor), min(high, ceiling)
 
 
-def _pattern_search(error, start: dict[str, float], values: dict[str, MountValue], limits: dict[str, tuple[float, float]], value: float) -> dict[str, float]:
+def _fit_mount(error, start: dict[str, float], fit: tuple[str, ...], limits: dict[str, tuple[float, float]], value: float) -> dict[str, float]:
+    """The mount, from ``start`` (whose error is ``value``), that lowers ``error`` most."""
+    values = {MOUNT_VALUES[n].field: MOUNT_VALUES[n] for n in fit}
+    # The field of view and the forward offset trade against the angles and the height: they
+    # join the search once those are close.
+    first = {MOUNT_VALUES[n].field: MOUNT_VALUES[n] for n in fit if n not in LATE_VALUES}
+    mount = start
+    for stage in (first, values) if first and len(first) < len(values) else (values,):
+        mount, value = _pattern_search(error, mount, stage, limits, value)
+    # Out of the search's traps (a pitch and a height that make up for a field of view, say):
+    # search again from HOP first steps either way of each value, and keep where that lands lower.
+    hopped = True
+    while hopped:
+        hopped = False
+        for k, v in values.items():
+            for sign in (1.0, -1.0):
+                jump = {**mount, k: min(max(mount[k] + sign * HOP * v.first_step, limits[k][0]), limits[k][1])}
+                landed, landed_value = _pattern_search(error, jump, values, limits, error(jump))
+                if landed_value < value:
+                    mount, value, hopped = landed, landed_value, True
+    return mount
+
+
+def _pattern_search(error, start: dict[str, float], values: dict[str, MountValue], limits: dict[str, tuple[float, float]],
+                    value: float) -> tuple[dict[str, float], float]:  # fmt: skip
     """Hooke and Jeeves's pattern search for the values that lower ``error``: explore each value
     a step either way, then, while that helped, jump on in the direction it went; halve the steps
     when nothing helps, until each is below its tolerance. It starts over from its result with
@@ -235,7 +255,7 @@ def _pattern_search(error, start: dict[str, float], values: dict[str, MountValue
                 base, value = point, point_value
                 point, point_value = explore(jump, error(jump), steps)
         if value >= started_at:
-            return base
+            return base, value
 
 
 def apply_fit(data: dict, fit: WorldFit) -> dict:
@@ -249,3 +269,23 @@ def apply_fit(data: dict, fit: WorldFit) -> dict:
     sim["cameras"] = cameras
     data["sim"] = sim
     return data
+
+
+def simulated_frames(config: SimConfig, poses: np.ndarray, blur_px: float = 1.0, noise: float = 5.0, seed: int = 0) -> list[np.ndarray]:
+    """What ``config``'s camera captures from ``poses`` (N, 3: x m, y m, heading rad), at its
+    capture size, blurred by ``blur_px`` and with gaussian pixel noise of ``noise`` levels: frames
+    of a known world, to try a fit on (the tests and bench/fit_world.py)."""
+    track = build_track(config.track)
+    rig = CameraRig(config.cameras, config.robot, track, config.appearance)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for rgb in rig.palette[rig.classes(np.asarray(poses, np.float64))]:
+        taken = cv2.GaussianBlur(rgb.astype(np.float32), (0, 0), blur_px) + rng.normal(0.0, noise, rgb.shape)
+        frames.append(np.clip(np.rint(taken), 0, 255).astype(np.uint8))
+    return frames
+
+
+def centre_line_poses(config: SimConfig, places) -> np.ndarray:
+    """(N, 3) poses on the track's centre line at points ``places`` (indices), facing along it."""
+    track = build_track(config.track)
+    return np.array([[*track.centerline[k], track.tangent_angle[k]] for k in places])

@@ -11,10 +11,8 @@ import pytest
 from agent.cli import main
 from robot_bridge.tomlconfig import from_dict, load_toml, toml_text
 from sim.calibration import Intrinsics
-from sim.camera import CameraRig
 from sim.config import CameraConfig, SimConfig
-from sim.fitting import FitError, fit_world, working_camera
-from sim.track import build_track
+from sim.fitting import FitError, centre_line_poses, fit_world, simulated_frames, working_camera
 
 ROBOT_WORLD = {  # another robot's world: its colours, a textured floor, its camera lower, pitched less, turned and rolled
     "appearance": {"floor_rgb": [120, 100, 80], "line_rgb": [235, 225, 180], "wall_rgb": [40, 40, 45], "texture": 8.0},
@@ -23,18 +21,11 @@ ROBOT_WORLD = {  # another robot's world: its colours, a textured floor, its cam
 PLACES = (0, 180, 360)  # centre-line points of the figure-8, facing along it
 
 
-def robot_frames(world: dict, places=PLACES, blur_px=1.0, noise=5.0, seed=0) -> tuple[list[np.ndarray], np.ndarray]:
+def robot_frames(world: dict, places=PLACES, blur_px=1.0) -> tuple[list[np.ndarray], np.ndarray]:
     """What a robot's camera in ``world`` takes from ``places``, at its capture size, blurred and noisy."""
     config = from_dict(SimConfig, world)
-    track = build_track(config.track)
-    poses = np.array([[*track.centerline[k], track.tangent_angle[k]] for k in places])
-    rig = CameraRig(config.cameras, config.robot, track, config.appearance)
-    rng = np.random.default_rng(seed)
-    frames = []
-    for rgb in rig.palette[rig.classes(poses)]:
-        taken = cv2.GaussianBlur(rgb.astype(np.float32), (0, 0), blur_px) + rng.normal(0.0, noise, rgb.shape)
-        frames.append(np.clip(np.rint(taken), 0, 255).astype(np.uint8))
-    return frames, poses
+    poses = centre_line_poses(config, places)
+    return simulated_frames(config, poses, blur_px), poses
 
 
 def frame_arguments(folder, frames, poses) -> list[str]:
