@@ -962,6 +962,9 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f'dqnbot {args.command} needs the {extra} extra: pip install "dqnbot[{extra}]"', file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of the output went away (| head): stop quietly, as other tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that nothing fails again flushing at exit
+        return 1
     except OSError as error:  # a file that cannot be read or written, a full disk: in the system's words
         print(f"dqnbot {args.command}: error: {error}", file=sys.stderr)
         return 1

@@ -58,6 +58,8 @@ TEXTURE_RMS = float(np.sqrt(np.mean(((np.arange(TEXTURE_LEVELS) + 0.5) / TEXTURE
 
 @dataclass(frozen=True)
 class WorldFit:
+    """What ``fit_world`` found, and how well the frames fit it."""
+
     mount: dict[str, float]  # the fitted CameraConfig fields
     colours: dict[str, tuple[int, int, int]]  # the AppearanceConfig colours of the classes the frames show
     shares: dict[str, float]  # each of those classes' share of the frames' pixels

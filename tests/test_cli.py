@@ -138,3 +138,15 @@ def test_ray_flags_without_the_ray_engine_are_refused(tmp_path, capsys):
     assert main(["reproduce", "--budget", "smoke", "--address", "auto", "--out", str(tmp_path / "r")]) == 2
     assert "--address goes with --engine ray" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
+def test_output_into_a_closed_pipe_ends_quietly():
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "agent.cli", "eval", "--policy", "scripted", "--steps", "20"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=Path(__file__).parents[1])
+    process.stdout.close()  # as `| head` does once it has its lines
+    errors = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 1
+    assert errors == "", errors
