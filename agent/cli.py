@@ -192,6 +192,7 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
     import cv2
     import numpy as np
 
+    from robot_bridge.snapshot import parse_pose
     from robot_bridge.tomlconfig import merge, read_toml, toml_text
     from sim.fitting import TEXTURE_RMS, apply_fit, fit_world
 
@@ -200,8 +201,8 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
     frames, poses = [], []
     for image, pose in args.frame:
         try:
-            x, y, heading = _pose(pose)
-        except argparse.ArgumentTypeError as error:
+            x, y, heading = parse_pose(pose)
+        except ValueError as error:
             raise UserError(f"--frame {image} {pose}: {error}") from None
         if not Path(image).is_file():
             raise UserError(f"{image}: no such image file")

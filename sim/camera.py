@@ -23,6 +23,7 @@ from sim.track import FLOOR, LINE, WALL, Track
 BODY, SKY = 3, 4
 TEXTURED_FLOOR, TEXTURE_LEVELS = 5, 8  # a textured floor's cells are classes 5..12, one per pattern level
 NUM_CLASSES = TEXTURED_FLOOR + TEXTURE_LEVELS
+TEXTURE_OFFSETS = (np.arange(TEXTURE_LEVELS) + 0.5) / TEXTURE_LEVELS * 2 - 1  # each level's gray offset, per unit of texture contrast
 assert (WALL, FLOOR, LINE) == (0, 1, 2)
 
 
@@ -31,9 +32,8 @@ def palette(appearance: AppearanceConfig, texture: float | None = None, shift: n
     replace the appearance's texture contrast and move the colours, for randomisation."""
     a = appearance
     base = np.array([a.wall_rgb, a.floor_rgb, a.line_rgb, a.body_rgb, a.sky_rgb], np.float64)
-    levels = (np.arange(TEXTURE_LEVELS) + 0.5) / TEXTURE_LEVELS * 2 - 1
     contrast = a.texture if texture is None else texture
-    colours = np.concatenate([base, base[FLOOR] + contrast * levels[:, None]])
+    colours = np.concatenate([base, base[FLOOR] + contrast * TEXTURE_OFFSETS[:, None]])
     if shift is not None:
         colours[:TEXTURED_FLOOR] += shift[:TEXTURED_FLOOR]
         colours[TEXTURED_FLOOR:] += shift[FLOOR]

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from robot_bridge.errors import UserError
-from sim.camera import BODY, NUM_CLASSES, SKY, TEXTURE_LEVELS, Camera, CameraRig
+from sim.camera import BODY, NUM_CLASSES, SKY, TEXTURE_OFFSETS, Camera, CameraRig
 from sim.config import CameraConfig, SimConfig
 from sim.core import LUMA
 from sim.track import FLOOR, LINE, WALL, build_track
@@ -53,7 +53,7 @@ COLOUR_FIELDS = {WALL: "wall_rgb", FLOOR: "floor_rgb", LINE: "line_rgb", BODY: "
 MIN_SHARE = 0.005  # a class seen in fewer of the pixels keeps its configured colour
 MIN_INTERIOR = 20  # pixels away from a class's edges to take its colour from
 WORKING_WIDTH = 160  # the fit's rendering width: 0.44 deg a pixel for a 70 deg lens
-TEXTURE_RMS = float(np.sqrt(np.mean(((np.arange(TEXTURE_LEVELS) + 0.5) / TEXTURE_LEVELS * 2 - 1) ** 2)))  # a texture's RMS per unit of its contrast
+TEXTURE_RMS = float(np.sqrt(np.mean(TEXTURE_OFFSETS**2)))  # a texture's RMS per unit of its contrast
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,8 @@ class _Frames:
         resized = [cv2.resize(f, size, interpolation=cv2.INTER_AREA if f.shape[1] >= size[0] else cv2.INTER_LINEAR) for f in frames]
         self.pixels = np.concatenate([r.reshape(-1, 3) for r in resized]).astype(np.float64)
         self.squares = float((self.pixels**2).sum())
-        self.mean_gray = float((self.pixels @ LUMA).mean())
+        self.gray = self.pixels @ LUMA
+        self.mean_gray = float(self.gray.mean())
 
     def spread(self, classes: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """RMS of the pixels about their class's mean colour, each class's mean colour and its pixel count."""
@@ -126,12 +127,12 @@ class _Frames:
             if np.count_nonzero(own & inner) >= MIN_INTERIOR:
                 own &= inner
             if own.any():
-                means[k], spreads[k] = self.pixels[own].mean(axis=0), (self.pixels[own] @ LUMA).std()
+                means[k], spreads[k] = self.pixels[own].mean(axis=0), self.gray[own].std()
         return means, spreads
 
     def floor_grays(self, classes: np.ndarray) -> list[float]:
         """Each frame's mean gray level over its floor: they differ where the exposure changed between frames."""
-        gray = (self.pixels @ LUMA).reshape(classes.shape)
+        gray = self.gray.reshape(classes.shape)
         return [float(g[c == FLOOR].mean()) if (c == FLOOR).any() else math.nan for g, c in zip(gray, classes)]
 
 
