@@ -59,16 +59,22 @@ def main() -> None:
 
     import sim  # noqa: F401  (registers the envs)
 
-    # Best of three runs: the machine's neighbours only ever slow a run down.
     from robot_bridge.tomlconfig import from_dict
     from sim import RoadEnv, SimConfig
     from sim.randomization import ROBUST_RANGES
 
+    # Best of three runs: the machine's neighbours only ever slow a run down. The clean and the
+    # randomised runs take turns, so that a slow spell of the machine falls on both alike.
     randomized = from_dict(SimConfig, {"randomization": ROBUST_RANGES})
-    ours = max(single_env_rate(gym.make("dqnbot/Figure8-v0").unwrapped, args.steps, seed) for seed in range(3))
-    batched = max(batched_rate(args.batch, max(1, args.steps // args.batch), seed) for seed in range(3))
-    ours_randomized = max(single_env_rate(RoadEnv(randomized), args.steps, seed) for seed in range(3))
-    batched_randomized = max(batched_rate(args.batch, max(1, args.steps // args.batch), seed, randomized) for seed in range(3))
+    batch_steps = max(1, args.steps // args.batch)
+    single_env_rate(RoadEnv(randomized), 10)  # loads (or first compiles) the frames' effects outside the timing
+    runs = {"clean": [], "randomized": [], "clean_batched": [], "randomized_batched": []}
+    for seed in range(3):
+        runs["clean"].append(single_env_rate(gym.make("dqnbot/Figure8-v0").unwrapped, args.steps, seed))
+        runs["randomized"].append(single_env_rate(RoadEnv(randomized), args.steps, seed))
+        runs["clean_batched"].append(batched_rate(args.batch, batch_steps, seed))
+        runs["randomized_batched"].append(batched_rate(args.batch, batch_steps, seed, randomized))
+    ours, ours_randomized, batched, batched_randomized = (max(rates) for rates in runs.values())
     result = {
         "bench": "sim_throughput",
         **describe(),

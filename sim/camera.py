@@ -62,18 +62,17 @@ def _textured_class_map(track: Track, texture_scale_m: float, texture_seed: int)
     return textured
 
 
-def _camera_axes(config: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _camera_axes(config: CameraConfig) -> tuple[tuple[float, float, float], ...]:
     """The camera's forward, left and up unit vectors in the robot's frame (REP 103: x forward,
     y left, z up), from its pitch (down), yaw (left) and roll."""
     pitch, yaw, roll = (math.radians(a) for a in (config.pitch_deg, config.yaw_deg, config.roll_deg))
-    forward = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
-    up = np.array([math.sin(pitch), 0.0, math.cos(pitch)])
-    left = np.array([0.0, 1.0, 0.0])
+    forward = (math.cos(pitch), 0.0, -math.sin(pitch))
+    up = (math.sin(pitch), 0.0, math.cos(pitch))
     # A small roll keeps image columns close enough to vertical for the tall-wall rule in Camera.
-    left, up = math.cos(roll) * left + math.sin(roll) * up, math.cos(roll) * up - math.sin(roll) * left
-    c, s = math.cos(yaw), math.sin(yaw)
-    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return turn @ forward, turn @ left, turn @ up
+    left = (math.sin(roll) * up[0], math.cos(roll), math.sin(roll) * up[2])
+    up = (math.cos(roll) * up[0], -math.sin(roll), math.cos(roll) * up[2])
+    c, s = math.cos(yaw), math.sin(yaw)  # turned left about z by the yaw
+    return tuple((c * x - s * y, s * x + c * y, z) for x, y, z in (forward, left, up))
 
 
 class Camera:
@@ -93,8 +92,7 @@ class Camera:
         cam_x, cam_h = config.forward_m, config.height_m
 
         descending = dz < -1e-9
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_floor = np.where(descending, cam_h / -dz, 0.0)
+        t_floor = np.where(descending, cam_h / np.maximum(-dz, 1e-9), 0.0)
         # A rising ray meets no floor: it is wall unless it clears the walls' top before the
         # farthest wall the column sees; its sample stays under the robot and never blocks.
         # Stored column by column, nearest sample first, so each column's first wall is one argmax;
@@ -102,20 +100,22 @@ class Camera:
         floor_local = np.full((w, 2 * h + 1, 2), 1e6, np.float32)
         floor_local[:, :-1, 0] = ((cam_x + t_floor * dx) * descending).T
         floor_local[:, :-1, 1] = (t_floor * dy).T
-        horizontal = np.hypot(dx, dy)
+        horizontal = np.sqrt(dx * dx + dy * dy)
         rho = np.full((w, 2 * h + 1), np.inf)
         rho[:, :-1] = np.where(descending, t_floor * horizontal, np.inf).T
         centres = slice(-1, None, -2)  # the pixel centres' rows, top row first
-        is_body = np.zeros((h, w), bool)
-        if cam_h > robot.body_height_m:
-            down = descending[centres]
-            t_body = (cam_h - robot.body_height_m) / -dz[centres][down]
-            is_body[down] = np.hypot(cam_x + t_body * dx[centres][down], t_body * dy[centres][down]) <= robot.body_radius_m
+        rising = ~descending[centres]
+        if cam_h > robot.body_height_m:  # where each pixel's ray crosses the body's top: inside its outline?
+            t_body = np.where(rising, 0.0, (cam_h - robot.body_height_m) / np.maximum(-dz[centres], 1e-9))
+            body_x, body_y = cam_x + t_body * dx[centres], t_body * dy[centres]
+            is_body = ~rising & (body_x * body_x + body_y * body_y <= robot.body_radius_m**2)
+        else:
+            is_body = np.zeros((h, w), bool)
         self.geometry = Geometry(
             floor_local=floor_local,  # (W, 2H+1, 2)
             is_body=is_body,
-            rising=~descending[centres],
-            any_rising=np.bool_((~descending[centres]).any()),
+            rising=rising,
+            any_rising=np.bool_(rising.any()),
             floor_rho=rho,
             rising_slope=(dz / horizontal)[centres],
             wall_top=np.float64(track.config.wall_height_m - cam_h),

@@ -64,7 +64,7 @@ class RangeConfig:
     max_m: float = 0.70
 
     def validate(self, path: str) -> None:
-        check(self.count >= 1, f"{path}.count", f"must be at least 1, got {self.count}")
+        check(1 <= self.count <= 360, f"{path}.count", f"must be 1 to 360 (a sensor a degree), got {self.count}")
         check(self.min_m >= 0, f"{path}.min_m", f"must be zero or positive, got {self.min_m}")
         check(self.max_m > self.min_m, f"{path}.max_m", f"must be greater than min_m ({self.min_m}), got {self.max_m}")
 

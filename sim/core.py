@@ -1,14 +1,14 @@
 """The simulation of N robots on one track, stepped together; the envs are thin faces over it.
 
-Robot ``i`` draws its restarts and noise from the generator passed for it, so N robots
-stepped here match N single simulations with the same seeds exactly.
+Robot ``i`` draws its restarts, its wheels' noise and its episodes' noise keys from the
+generator passed for it, so N robots stepped here match N single simulations with the same
+seeds exactly.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -18,7 +18,8 @@ from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels,
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
-from sim.randomization import BLUR_MIN_PX, STRENGTHS, Conditions, ImageEffects, draw, expose, moved_camera
+from sim.randomization import (BLUR_MIN_PX, FRAME_REPEAT, PIXEL_NOISE, RANGE_NOISE, STRENGTHS, Conditions, ImageEffects, draw, expose,
+                               gaussian, moved_camera, step_uniforms)  # fmt: skip
 from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
@@ -86,6 +87,8 @@ class Simulation:
         noise = config.noise
         self._strengths = np.zeros(num_robots, STRENGTHS)
         self._strengths["pixel_noise"], self._strengths["range_noise_m"] = noise.pixel_std, noise.range_std_m
+        # a step's pixel noise, frame repeats and range noise are a hash of the episode's key and the step (step_uniforms)
+        self._noise_keys = np.arange(num_robots, dtype=np.uint64)  # drawn at restarts; until then, one per robot
         self._commands = np.zeros((num_robots, randomization.action_delay_steps[1] + 1, 2))  # newest first
         # Latency within a period: the first substeps of each period still head for the wheel
         # speeds of the period before (each robot's count in its strengths, from its latency_s)
@@ -158,9 +161,11 @@ class Simulation:
         self._commands[i] = 0.0
         self._wheel_targets[i] = 0.0
         self._has_last_image[i] = False
+        if self._noisy_steps(i):  # drawn only then: worlds without step noise keep their generators' sequences
+            self._noise_keys[i] = rng.integers(2**63, dtype=np.uint64)
         cfg = self.config.exposure  # an auto exposure starts the episode settled for the light, a locked one at the nominal exposure
         self._exposure_gain[i] = np.clip(1.0 / self.conditions[i].brightness, cfg.min_gain, cfg.max_gain) if self._exposure_speed[i] > 0 else 1.0
-        self.ranges[i] = self._read_ranges(np.array([i]), {i: rng})[0]
+        self.ranges[i] = self._read_ranges(np.array([i]))[0]
 
     def _episode_rng(self, i: int, rng: np.random.Generator, seed: int | None) -> np.random.Generator:
         """Robot i's generator of episode conditions: started over by a seed, else continued."""
@@ -191,6 +196,7 @@ class Simulation:
         self._exposure_speed[i] = min(1.0, self.config.exposure.speed + conditions.exposure_speed)
         self._uses = self._what_steps_use()
         self._effects.set_vignette(i, conditions.vignette)
+        self._effects.set_blur(i, conditions.blur_px)
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
         if conditions.colour_shift.size or conditions.texture or conditions.changes_response or self._exposure_speed[i] > 0 or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
@@ -215,19 +221,21 @@ class Simulation:
             "latency": bool((s["latency_substeps"] > 0).any()),
         }
 
-    def _read_ranges(self, robots: np.ndarray, rngs: Mapping[int, np.random.Generator] | list[np.random.Generator]) -> np.ndarray:
+    def _noisy_steps(self, i: int) -> bool:
+        """Whether robot i's steps draw noise: its pixels, repeated frames or ranges."""
+        s = self._strengths[i]
+        return bool(s["pixel_noise"] > 0 or s["frame_repeat"] > 0 or s["range_noise_m"] > 0 or s["range_dropout"] > 0)
+
+    def _read_ranges(self, robots: np.ndarray) -> np.ndarray:
         """(len(robots), count) metres from the body's edge to the nearest wall along each sensor."""
         ranges = self.range_sensors.read(self.poses()[robots])
         cfg = self.config.ranges
         if not self._uses["ranges"]:
             return ranges
-        strengths = self._strengths[robots]
-        noise, dropped = np.zeros_like(ranges), np.zeros(ranges.shape, bool)
-        for k, (i, std, dropout) in enumerate(zip(robots.tolist(), strengths["range_noise_m"].tolist(), strengths["range_dropout"].tolist())):
-            if std > 0:
-                noise[k] = rngs[i].normal(0.0, std, cfg.count)
-            if dropout > 0:
-                dropped[k] = rngs[i].random(cfg.count) < dropout
+        strengths, n = self._strengths[robots], cfg.count
+        u = step_uniforms(self._noise_keys[robots], self.episode_steps[robots], RANGE_NOISE, 3 * n)
+        noise = strengths["range_noise_m"][:, None] * gaussian(u[:, :n], u[:, n : 2 * n])
+        dropped = u[:, 2 * n :] < strengths["range_dropout"][:, None]
         ranges = np.maximum(ranges + noise, cfg.min_m)  # inf stays inf
         ranges[dropped | (ranges > cfg.max_m)] = np.inf
         return ranges
@@ -277,9 +285,9 @@ class Simulation:
             poses[i] = self._poses[i]
             self.physics.place(i, *poses[i])
         self._poses = poses
-        self.ranges = self._read_ranges(np.arange(self.num_robots), rngs)
-        delta = self.advance_progress(self._poses)
         self.episode_steps += 1
+        self.ranges = self._read_ranges(np.arange(self.num_robots))
+        delta = self.advance_progress(self._poses)
         far = is_far(self.ranges, cfg.reward)
         reward, paper = rewards(cfg.reward, far, backward, collided, delta)
         return StepResult(collided, far, reward, delta, paper, backward)
@@ -307,6 +315,7 @@ class Simulation:
             "conditions": [c.as_dict() for c in self.conditions],
             "condition_rngs": [None if r is None else r.bit_generator.state for r in self._condition_rngs],
             "commands": self._commands.copy(),
+            "noise_keys": self._noise_keys.copy(),
             "last_images": self._last_images.copy(),
             "has_last_image": self._has_last_image.copy(),
             "exposure_gain": self._exposure_gain.copy(),
@@ -334,6 +343,7 @@ class Simulation:
                 if state is not None:
                     self._condition_rngs[i].bit_generator.state = state
             self._commands = np.array(snapshot["commands"], dtype=np.float64)
+            self._noise_keys = np.array(snapshot.get("noise_keys", np.zeros(self.num_robots)), dtype=np.uint64)
             self._last_images = np.array(snapshot["last_images"], dtype=np.uint8)
             self._has_last_image = np.array(snapshot["has_last_image"], dtype=bool)
             self._exposure_gain = np.array(snapshot.get("exposure_gain", np.ones(self.num_robots)), dtype=np.float64)
@@ -349,21 +359,20 @@ class Simulation:
         self.progress += delta
         return delta
 
-    def images(self, rngs: list[np.random.Generator], robots: np.ndarray | None = None) -> np.ndarray:
-        """(len(robots), H, W, 3) uint8 camera images at the current poses; all robots by default."""
+    def images(self, robots: np.ndarray | None = None) -> np.ndarray:
+        """(len(robots), H, W, 3) uint8 camera images at the current poses; all robots by default.
+        A step's pixel noise and repeated frames are fixed by the episode and the step."""
         robots = np.arange(self.num_robots) if robots is None else robots
         poses = self.poses()[robots]
         if self._uses["exposure"]:
             self._expose(robots)
         images = self.cameras.render(poses, robots)
+        keys, steps = self._noise_keys[robots], self.episode_steps[robots]
         if self._uses["frames"]:
-            self._effects(images, robots, self._strengths[robots], [rngs[i] for i in robots.tolist()])
-        if self._uses["repeats"]:
-            repeat = self._strengths["frame_repeat"][robots]
-            for k in np.flatnonzero((repeat > 0) & self._has_last_image[robots]).tolist():
-                i = int(robots[k])
-                if rngs[i].random() < repeat[k]:
-                    images[k] = self._last_images[i]  # a dropped frame: the robot gets the previous one again
+            self._effects(images, robots, self._strengths["pixel_noise"][robots], step_uniforms(keys, steps, PIXEL_NOISE, 1)[:, 0])
+        if self._uses["repeats"]:  # a dropped frame: the robot gets the previous one again
+            repeated = (step_uniforms(keys, steps, FRAME_REPEAT, 1)[:, 0] < self._strengths["frame_repeat"][robots]) & self._has_last_image[robots]
+            images[repeated] = self._last_images[robots[repeated]]
         self._last_images[robots] = images
         self._has_last_image[robots] = True
         if self._uses["exposure"]:
@@ -447,9 +456,9 @@ class RobotGroup:
         results = [robot.step_velocities(v[i : i + 1], w[i : i + 1], [rngs[i]]) for i, robot in enumerate(self.robots)]
         return StepResult(*(np.concatenate([getattr(r, f.name) for r in results]) for f in dataclasses.fields(StepResult)))
 
-    def images(self, rngs: list[np.random.Generator], robots: np.ndarray | None = None) -> np.ndarray:
+    def images(self, robots: np.ndarray | None = None) -> np.ndarray:
         robots = np.arange(self.num_robots) if robots is None else robots
-        return np.concatenate([self.robots[i].images([rngs[i]]) for i in robots.tolist()])
+        return np.concatenate([self.robots[i].images() for i in robots.tolist()])
 
     def snapshot(self) -> dict:
         return {"robots": [robot.snapshot() for robot in self.robots]}

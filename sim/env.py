@@ -66,8 +66,8 @@ class RoadEnv(gym.Env):
         return self.sim.track.length
 
     def observe(self) -> dict[str, np.ndarray]:
-        """What the robot senses where it is now (a fresh camera frame, with its noise)."""
-        return {"camera": self.sim.images([self.np_random])[0], "range": self.sim.ranges[0].astype(np.float32)}
+        """What the robot senses where it is now: this step's camera frame (its noise fixed by the episode and the step) and ranges."""
+        return {"camera": self.sim.images()[0], "range": self.sim.ranges[0].astype(np.float32)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

@@ -63,31 +63,32 @@ class Conditions:
 def draw(config: RandomizationConfig, rng: np.random.Generator, num_classes: int) -> Conditions:
     """One episode's conditions; draws in a fixed order, so a seed fixes them."""
 
-    def uniform(name: str, size=None):
-        low, high = getattr(config, name)
-        return rng.uniform(low, high, size)
+    def uniforms(**sizes: int) -> list:
+        """The named ranges' draws (a float, or an array of ``size``), in order, from one call to
+        the generator: the values that ``rng.uniform`` once for each gives (low + (high - low) x u)."""
+        ranges = [getattr(config, name) for name, size in sizes.items() for _ in range(size)]
+        values = [low + (high - low) * u for (low, high), u in zip(ranges, rng.random(len(ranges)).tolist())]
+        out, at = [], 0
+        for size in sizes.values():
+            out.append(values[at] if size == 1 else np.array(values[at : at + size]))
+            at += size
+        return out
 
-    shift = uniform("colour_shift")
-    conditions = Conditions(
-        brightness=float(uniform("brightness")),
-        contrast=float(uniform("contrast")),
-        gamma=float(uniform("gamma")),
-        channel_gain=uniform("channel_gain", 3),
-        noise_std=float(uniform("noise_std")),
-        blur_px=float(uniform("blur_px")),
-        vignette=float(uniform("vignette")),
-        colour_shift=rng.uniform(-shift, shift, (num_classes, 3)) if config.colour_shift[1] > 0 else np.zeros((0, 3)),
-        texture=float(uniform("texture")),
-        camera_offsets={name: float(uniform(name)) for name in CAMERA_KEYS} if config.moves_cameras else {},
-        wheel_gain=uniform("wheel_gain", 2),
-        wheel_bias_m_s=uniform("wheel_bias_m_s", 2),
-        action_delay_steps=int(rng.integers(config.action_delay_steps[0], config.action_delay_steps[1] + 1)),
-        frame_repeat=float(uniform("frame_repeat")),
-        range_noise_m=float(uniform("range_noise_m")),
-        range_dropout=float(uniform("range_dropout")),
-        exposure_speed=float(uniform("exposure_speed")),
-        latency_s=float(uniform("latency_s")) if config.latency_s[1] > 0 else 0.0,  # drawn last, and only when set: earlier seeds' draws stay
+    shift, brightness, contrast, gamma, channel_gain, noise_std, blur_px, vignette = uniforms(
+        colour_shift=1, brightness=1, contrast=1, gamma=1, channel_gain=3, noise_std=1, blur_px=1, vignette=1
     )
+    colour_shift = rng.uniform(-shift, shift, (num_classes, 3)) if config.colour_shift[1] > 0 else np.zeros((0, 3))
+    cameras = dict.fromkeys(CAMERA_KEYS, 1) if config.moves_cameras else {}
+    texture, *camera, wheel_gain, wheel_bias_m_s = uniforms(texture=1, **cameras, wheel_gain=2, wheel_bias_m_s=2)
+    action_delay_steps = int(rng.integers(config.action_delay_steps[0], config.action_delay_steps[1] + 1))
+    late = {"latency_s": 1} if config.latency_s[1] > 0 else {}  # drawn last, and only when set: earlier seeds' draws stay
+    frame_repeat, range_noise_m, range_dropout, exposure_speed, *latency = uniforms(frame_repeat=1, range_noise_m=1, range_dropout=1, exposure_speed=1, **late)
+    conditions = Conditions(
+        brightness=brightness, contrast=contrast, gamma=gamma, channel_gain=channel_gain, noise_std=noise_std, blur_px=blur_px,
+        vignette=vignette, colour_shift=colour_shift, texture=texture, camera_offsets=dict(zip(cameras, camera)), wheel_gain=wheel_gain,
+        wheel_bias_m_s=wheel_bias_m_s, action_delay_steps=action_delay_steps, frame_repeat=frame_repeat, range_noise_m=range_noise_m,
+        range_dropout=range_dropout, exposure_speed=exposure_speed, latency_s=latency[0] if latency else 0.0,
+    )  # fmt: skip
     if config.chance < 1.0:
         _leave_some_at_identity(conditions, config.chance, rng)
     return conditions
@@ -142,6 +143,27 @@ def _noise_bank(size: int) -> np.ndarray:
     return bank
 
 
+# What a step's noise is drawn for: each a stream of its own in step_uniforms.
+PIXEL_NOISE, FRAME_REPEAT, RANGE_NOISE = 0, 1, 2
+_STREAMS = 3
+
+
+def step_uniforms(keys: np.ndarray, steps: np.ndarray, stream: int, count: int) -> np.ndarray:
+    """(len(keys), count) uniform draws in [0, 1), for each robot's step ``steps`` of the episode
+    that its key (uint64, drawn at its restart) stands for: a splitmix64 hash of the key, the step,
+    the stream and the draw's index (``count`` at most 65,536). A step's noise thus needs no call
+    to each robot's generator, a seed still fixes it, and a frame is the same however often it
+    is asked for."""
+    from sim.kernels import hashed_uniforms
+
+    return hashed_uniforms(keys.astype(np.uint64), steps.astype(np.int64), stream, _STREAMS, count)
+
+
+def gaussian(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Standard normal draws from two arrays of uniform ones in [0, 1) (Box-Muller)."""
+    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+
+
 # A robot's per-step strengths, (N,) arrays of one record per robot: what ImageEffects, the
 # range sensors, the frame repeats, the action delay and the latency (in physics substeps) read at each step.
 STRENGTHS = np.dtype([("pixel_noise", "f8"), ("vignette", "f8"), ("blur_px", "f8"), ("frame_repeat", "f8"),
@@ -151,47 +173,49 @@ BLUR_MIN_PX = 0.05  # a blur narrower than this leaves the image as it is
 
 class ImageEffects:
     """What the lens and the sensor do to whole frames, robot by robot: vignette, blur and noise,
-    applied to rendered (H, W, 3) uint8 images; each robot's vignette is set with its conditions."""
+    applied to rendered (H, W, 3) uint8 images; each robot's vignette and blur are set with its
+    conditions, its noise's strength comes with each frame."""
 
     def __init__(self, shape: tuple[int, int, int], num_robots: int):
         h, w = shape[:2]
         yy, xx = np.mgrid[0:h, 0:w]
         radius2 = ((xx + 0.5 - w / 2) / (w / 2)) ** 2 + ((yy + 0.5 - h / 2) / (h / 2)) ** 2
-        self.corner_falloff = (radius2 / 2.0).astype(np.float32)[..., None]  # 0 at the centre, 1 in the corners
-        # each robot's vignette as a gain per pixel and channel: one flat multiply per frame
-        self.gains = np.ones((num_robots, *shape), np.float32)
+        # a vignette's dimming per pixel and channel, at strength 1: 0 at the centre, 1 in the corners
+        self.corner_falloff = np.repeat((radius2 / 2.0).astype(np.float32)[..., None], shape[2], axis=2)
+        self.vignettes = np.zeros(num_robots, np.float32)  # each robot's strength
+        # each robot's blur as OpenCV's gaussian kernel for float images, centred in a row wide
+        # enough for the widest blur a configuration may ask for
+        self.kernels = np.zeros((num_robots, 2 * _blur_radius(RandomizationConfig.LIMITS["blur_px"][1]) + 1), np.float32)
+        self.kernels[:, self.kernels.shape[1] // 2] = 1.0
+        self.radii = np.zeros(num_robots, np.int64)
         # Each frame's noise is a window of one fixed gaussian sequence at a random offset: one
         # draw per frame instead of one per pixel, and no two frames alike.
         self.frame_size = h * w * shape[2]
         self.noise_bank = _noise_bank(max(1 << 20, 64 * self.frame_size))
 
     def set_vignette(self, robot: int, strength: float) -> None:
-        self.gains[robot] = 1.0 - np.float32(strength) * self.corner_falloff
+        self.vignettes[robot] = strength
 
-    def __call__(self, images: np.ndarray, robots: np.ndarray, strengths: np.ndarray, rngs: list[np.random.Generator]) -> None:
+    def set_blur(self, robot: int, sigma_px: float) -> None:
+        radius = _blur_radius(sigma_px) if sigma_px > BLUR_MIN_PX else 0
+        centre = self.kernels.shape[1] // 2
+        self.kernels[robot] = 0.0
+        self.kernels[robot, centre - radius : centre + radius + 1] = cv2.getGaussianKernel(2 * radius + 1, sigma_px, cv2.CV_32F)[:, 0] if radius else 1.0
+        self.radii[robot] = radius
+
+    def __call__(self, images: np.ndarray, robots: np.ndarray, noise_std: np.ndarray, noise_draws: np.ndarray) -> None:
         """Apply the effects of robots ``robots`` to their images ``images`` (len(robots), H, W, 3)
-        uint8, in place, at their ``strengths`` (of STRENGTHS); image k's noise comes from ``rngs[k]``."""
-        noise, vignette, blur = strengths["pixel_noise"], strengths["vignette"], strengths["blur_px"]
-        changed = (noise > 0) | (vignette > 0) | (blur > BLUR_MIN_PX)
-        if not changed.any():
-            return
-        which = np.flatnonzero(changed)
-        every = len(which) == len(images)  # the usual case: no copies in and out of a subset
-        out = images.astype(np.float32) if every else images[which].astype(np.float32)
-        if vignette.any():
-            out *= self.gains if every and len(robots) == len(self.gains) else self.gains[robots[which]]
-        for k, i in enumerate(which.tolist()):
-            if blur[i] > BLUR_MIN_PX:
-                cv2.GaussianBlur(out[k], (0, 0), blur[i], dst=out[k], borderType=cv2.BORDER_REPLICATE)
-            if noise[i] > 0:
-                start = int(rngs[i].integers(len(self.noise_bank) - self.frame_size))
-                out[k] += np.float32(noise[i]) * self.noise_bank[start : start + self.frame_size].reshape(out.shape[1:])
-        np.clip(out, 0.0, 255.0, out=out)
-        out += 0.5  # rounds to the nearest level as it is cast
-        if every:
-            images[...] = out
-        else:
-            images[which] = out
+        uint8, in place, with pixel noise of ``noise_std`` levels from the window of the noise bank
+        that ``noise_draws`` (uniform in [0, 1), one per image) picks."""
+        from sim.kernels import apply_frame_effects  # compiled on first use (numba), cached on disk after
+
+        starts = (noise_draws * (len(self.noise_bank) - self.frame_size)).astype(np.int64)
+        apply_frame_effects(images, robots.astype(np.int64), self.corner_falloff, self.vignettes, self.kernels, self.radii, noise_std.astype(np.float32), starts, self.noise_bank)
+
+
+def _blur_radius(sigma_px: float) -> int:
+    """The half-width of OpenCV's gaussian kernel for float images at ``sigma_px``."""
+    return (round(sigma_px * 8 + 1) | 1) // 2
 
 
 # The robust preset's ranges: at least as wide as gym-duckietown's, donkeycar's and Tobin et

@@ -42,7 +42,7 @@ class VectorRoadEnv(gym.vector.VectorEnv):
         return self.sim.track_lengths if isinstance(self.sim, RobotGroup) else np.full(self.num_envs, self.sim.track.length)
 
     def _observations(self) -> dict[str, np.ndarray]:
-        return {"camera": self.sim.images(self.rngs), "range": self.sim.ranges.astype(np.float32)}
+        return {"camera": self.sim.images(), "range": self.sim.ranges.astype(np.float32)}
 
     def _infos(self) -> dict[str, Any]:
         return {
@@ -89,7 +89,7 @@ class VectorRoadEnv(gym.vector.VectorEnv):
                 final_obs[i] = {key: value[i].copy() for key, value in observations.items()}
                 final_info[i] = {key: value[i] for key, value in infos.items()}
                 self.sim.restart(i, self.rngs[i])
-            observations["camera"][done] = self.sim.images(self.rngs, done)
+            observations["camera"][done] = self.sim.images(done)
             observations["range"][done] = self.sim.ranges[done]
             infos.update(self._infos())
             infos.update(final_obs=final_obs, _final_obs=terminated | truncated, final_info=final_info, _final_info=terminated | truncated)

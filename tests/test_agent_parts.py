@@ -37,10 +37,10 @@ def test_an_equalised_frame_is_the_same_under_any_exposure_that_keeps_gray_level
     plain = Preprocessor(ObservationConfig(), (30, 50, 3))
     env = RoadEnv()
     env.reset(seed=0)
-    reference = env.sim.images([np.random.default_rng(0)])
+    reference = env.sim.images()
     for conditions in (Conditions(brightness=1.4), Conditions(gamma=1.6), Conditions(contrast=0.6), Conditions(brightness=0.6, gamma=0.7)):
         env.sim.set_conditions(0, conditions)
-        exposed = env.sim.images([np.random.default_rng(0)])
+        exposed = env.sim.images()
         assert not np.array_equal(plain(exposed), plain(reference))
         assert np.array_equal(equalize(exposed), equalize(reference))
 

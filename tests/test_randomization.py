@@ -29,7 +29,7 @@ def _view(conditions: Conditions | None = None, config: SimConfig | None = None)
     if conditions is not None:
         env.sim.set_conditions(0, conditions)
     _straight_start(env)
-    return env.sim.images([np.random.default_rng(0)])[0]
+    return env.sim.images()[0]
 
 
 def test_a_seed_reproduces_a_randomised_episode_bit_for_bit():
@@ -137,12 +137,66 @@ def test_range_dropouts_and_repeated_frames_come_at_their_rates():
     env.reset(seed=0)
     env.sim.set_conditions(0, Conditions(frame_repeat=0.3, range_dropout=0.25, noise_std=5.0))
     quiet = env.sim.range_sensors.read(env.sim.poses()[:1])[0]
-    rng = np.random.default_rng(0)
-    reads = np.array([env.sim._read_ranges(np.array([0]), [rng])[0] for _ in range(400)])
-    assert 0.22 < np.isinf(reads[:, np.isfinite(quiet)]).mean() < 0.28
-    frames = [env.sim.images([rng]) for _ in range(400)]
-    repeated = np.mean([np.array_equal(a, b) for a, b in zip(frames, frames[1:])])  # the robot stands: a frame matches the one before only when repeated
+    reads, frames = [], []
+    for step in range(1, 401):  # the robot stands while its episode's steps go by
+        env.sim.episode_steps[0] = step
+        reads.append(env.sim._read_ranges(np.array([0]))[0])
+        frames.append(env.sim.images())
+    assert 0.22 < np.isinf(np.array(reads)[:, np.isfinite(quiet)]).mean() < 0.28
+    repeated = np.mean([np.array_equal(a, b) for a, b in zip(frames, frames[1:])])  # a frame matches the one before only when repeated
     assert 0.25 < repeated < 0.35
+    assert np.array_equal(env.sim.images(), env.sim.images())  # a step's frame, however often it is asked for
+
+
+def test_step_noise_is_a_hash_of_the_episode_key_and_the_step():
+    from sim.randomization import FRAME_REPEAT, PIXEL_NOISE, gaussian, step_uniforms
+
+    keys, steps = np.array([1, 1, 2], np.uint64), np.array([5, 6, 5])
+    u = step_uniforms(keys, steps, PIXEL_NOISE, 1000)
+    assert u.shape == (3, 1000) and 0 <= u.min() and u.max() < 1
+    assert np.array_equal(u, step_uniforms(keys, steps, PIXEL_NOISE, 1000))
+    assert not np.isclose(u[0], u[1]).any() and not np.isclose(u[0], u[2]).any()  # another step, another episode
+    assert not np.isclose(u[0], step_uniforms(keys, steps, FRAME_REPEAT, 1000)[0]).any()  # another stream
+    many = step_uniforms(np.arange(200, dtype=np.uint64), np.zeros(200, np.int64), PIXEL_NOISE, 500).ravel()
+    assert abs(many.mean() - 0.5) < 0.005 and abs(np.corrcoef(many[:-1], many[1:])[0, 1]) < 0.01
+    normal = gaussian(many[: len(many) // 2], many[len(many) // 2 :])
+    assert abs(normal.mean()) < 0.01 and abs(normal.std() - 1) < 0.01
+
+
+def test_the_compiled_frame_effects_are_opencvs_blur_with_the_vignette_and_the_noise():
+    """Vignette, then OpenCV's GaussianBlur (BORDER_REPLICATE, its kernel size for float images), then
+    the noise window, rounded: the compiled loop gives these to the level, for blurs narrower and
+    wider than the frame, frames of some robots only, and robots with no effect at all."""
+    import cv2
+
+    from sim.randomization import ImageEffects
+
+    rng = np.random.default_rng(7)
+    count, shape = 12, (30, 50, 3)
+    effects = ImageEffects(shape, count)
+    sigmas = [0.0, 0.03, 0.2, 0.5, 0.7, 1.0, 1.6, 3.0, 2.2, 10.0, 0.9, 0.0]
+    vignettes, noise = rng.uniform(0, 0.6, count), rng.uniform(0, 12, count)
+    vignettes[0] = noise[0] = 0.0  # robot 0: nothing to do
+    for robot in range(count):
+        effects.set_vignette(robot, vignettes[robot])
+        effects.set_blur(robot, sigmas[robot])
+    robots = np.array([0, 2, 3, 5, 7, 8, 9, 11])
+    images = rng.integers(0, 256, (len(robots), *shape), dtype=np.uint8)
+    draws = rng.random(len(robots))
+    expected = []
+    for k, robot in enumerate(robots):
+        frame = images[k].astype(np.float32) * (1.0 - np.float32(vignettes[robot]) * effects.corner_falloff)
+        if sigmas[robot] > 0.05:
+            frame = cv2.GaussianBlur(frame, (0, 0), sigmas[robot], borderType=cv2.BORDER_REPLICATE)
+        if noise[robot] > 0:
+            start = int(draws[k] * (len(effects.noise_bank) - effects.frame_size))
+            frame += np.float32(noise[robot]) * effects.noise_bank[start : start + effects.frame_size].reshape(shape)
+        expected.append((np.clip(frame, 0, 255) + 0.5).astype(np.uint8))
+    unchanged = images[0].copy()
+    effects(images, robots, noise[robots], draws)
+    difference = np.abs(images.astype(int) - np.array(expected, dtype=int))
+    assert difference.max() <= 1 and (difference > 0).mean() < 1e-4  # OpenCV's SIMD rounding, now and then
+    assert np.array_equal(images[0], unchanged)
 
 
 def test_appearance_colours_texture_and_line_width_are_configuration():
@@ -370,7 +424,9 @@ def test_each_image_parameter_does_what_it_says():
     env.reset(seed=0)
     env.sim.set_conditions(0, Conditions(noise_std=8.0))
     _straight_start(env)
-    a, b = (env.sim.images([np.random.default_rng(k)])[0].astype(float) for k in (1, 2))
+    a = env.sim.images()[0].astype(float)
+    env.sim.episode_steps[0] += 1
+    b = env.sim.images()[0].astype(float)
     assert 8.0 < np.std(a - b) < 14.0  # two frames' noise: sqrt(2) x 8, less what clipping takes
     sharp = np.abs(np.diff(_gray(plain), axis=1)).max()
     assert np.abs(np.diff(_gray(_view(Conditions(blur_px=1.0))), axis=1)).max() < 0.7 * sharp
@@ -407,7 +463,7 @@ def test_wheel_bias_and_range_noise_act_on_the_robot():
     assert env.sim.poses()[0, 2] < start - 0.05  # the left wheel runs faster: the robot veers right
     quiet = env.sim.range_sensors.read(env.sim.poses()[:1])[0]
     env.sim.set_conditions(0, Conditions(range_noise_m=0.02))
-    noisy = env.sim._read_ranges(np.array([0]), [np.random.default_rng(0)])[0]
+    noisy = env.sim._read_ranges(np.array([0]))[0]
     finite = np.isfinite(quiet) & np.isfinite(noisy)
     assert finite.sum() >= 4 and 0.003 < np.abs(noisy[finite] - quiet[finite]).mean() < 0.05
 
@@ -418,7 +474,7 @@ def _mean_levels(config: SimConfig, conditions: Conditions, steps: int = 12) -> 
     env.sim.fixed_conditions = conditions
     env.reset(seed=0)
     _straight_start(env)
-    return [float(env.sim.images([np.random.default_rng(0)]).mean()) for _ in range(steps)]
+    return [float(env.sim.images().mean()) for _ in range(steps)]
 
 
 def test_auto_exposure_makes_up_for_the_light_and_meters_what_the_camera_sees():
@@ -437,7 +493,7 @@ def test_auto_exposure_makes_up_for_the_light_and_meters_what_the_camera_sees():
     facing_wall.sim.physics.place(0, x, y, heading + math.pi / 2)  # across the road, at the wall of dark walls
     facing_wall.sim._poses[0, 2] = heading + math.pi / 2
     for _ in range(10):
-        facing_wall.sim.images([np.random.default_rng(0)])
+        facing_wall.sim.images()
     assert facing_wall.sim._exposure_gain[0] > 1.2  # a frame of dark wall is exposed longer
 
 

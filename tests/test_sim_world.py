@@ -171,7 +171,7 @@ def test_three_cameras_sit_side_by_side():
     assert config.image_shape == (30, 150, 3)
     sim = Simulation(config)
     sim.restart(0, np.random.default_rng(0))
-    assert sim.images([np.random.default_rng(0)]).shape == (1, 30, 150, 3)
+    assert sim.images().shape == (1, 30, 150, 3)
 
 
 def test_no_tunnelling_through_walls_even_at_high_speed():
