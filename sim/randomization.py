@@ -152,8 +152,8 @@ def step_uniforms(keys: np.ndarray, steps: np.ndarray, stream: int, count: int) 
     """(len(keys), count) uniform draws in [0, 1), for each robot's step ``steps`` of the episode
     that its key (uint64, drawn at its restart) stands for: a splitmix64 hash of the key, the step,
     the stream and the draw's index (``count`` at most 65,536). A step's noise thus needs no call
-    to each robot's generator, a seed still fixes it, and a frame is the same however often it
-    is asked for."""
+    to each robot's generator, a seed still fixes it, and it is the same however often the step
+    is rendered."""
     from sim.kernels import hashed_uniforms
 
     return hashed_uniforms(keys.astype(np.uint64), steps.astype(np.int64), stream, _STREAMS, count)
