@@ -92,7 +92,8 @@ class Camera:
         cam_x, cam_h = config.forward_m, config.height_m
 
         descending = dz < -1e-9
-        t_floor = np.where(descending, cam_h / np.maximum(-dz, 1e-9), 0.0)
+        depth = np.maximum(-dz, 1e-9)  # how fast each ray descends (rising ones: never divided by)
+        t_floor = np.where(descending, cam_h / depth, 0.0)
         # A rising ray meets no floor: it is wall unless it clears the walls' top before the
         # farthest wall the column sees; its sample stays under the robot and never blocks.
         # Stored column by column, nearest sample first, so each column's first wall is one argmax;
@@ -106,7 +107,7 @@ class Camera:
         centres = slice(-1, None, -2)  # the pixel centres' rows, top row first
         rising = ~descending[centres]
         if cam_h > robot.body_height_m:  # where each pixel's ray crosses the body's top: inside its outline?
-            t_body = np.where(rising, 0.0, (cam_h - robot.body_height_m) / np.maximum(-dz[centres], 1e-9))
+            t_body = np.where(rising, 0.0, (cam_h - robot.body_height_m) / depth[centres])
             body_x, body_y = cam_x + t_body * dx[centres], t_body * dy[centres]
             is_body = ~rising & (body_x * body_x + body_y * body_y <= robot.body_radius_m**2)
         else:

@@ -18,7 +18,7 @@ from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels,
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
-from sim.randomization import (BLUR_MIN_PX, FRAME_REPEAT, PIXEL_NOISE, RANGE_NOISE, STRENGTHS, Conditions, ImageEffects, draw, expose,
+from sim.randomization import (FRAME_REPEAT, PIXEL_NOISE, RANGE_NOISE, STRENGTHS, Conditions, ImageEffects, draw, expose,
                                gaussian, moved_camera, step_uniforms)  # fmt: skip
 from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
@@ -190,13 +190,12 @@ class Simulation:
         self.conditions[i] = conditions
         self._wheel_gain[i], self._wheel_bias[i] = conditions.wheel_gain, conditions.wheel_bias_m_s
         noise, substep_s = self.config.noise, self.config.motion.period_s / self._substeps
-        self._strengths[i] = (conditions.noise_std + noise.pixel_std, conditions.vignette, conditions.blur_px, conditions.frame_repeat,
-                              conditions.range_noise_m + noise.range_std_m, conditions.range_dropout, conditions.action_delay_steps,
-                              min(self._substeps, round(conditions.latency_s / substep_s)))  # fmt: skip
+        self._strengths[i] = (conditions.noise_std + noise.pixel_std, conditions.frame_repeat, conditions.range_noise_m + noise.range_std_m,
+                              conditions.range_dropout, conditions.action_delay_steps, min(self._substeps, round(conditions.latency_s / substep_s)))  # fmt: skip
         self._exposure_speed[i] = min(1.0, self.config.exposure.speed + conditions.exposure_speed)
-        self._uses = self._what_steps_use()
         self._effects.set_vignette(i, conditions.vignette)
         self._effects.set_blur(i, conditions.blur_px)
+        self._uses = self._what_steps_use()
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
         if conditions.colour_shift.size or conditions.texture or conditions.changes_response or self._exposure_speed[i] > 0 or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
@@ -214,7 +213,7 @@ class Simulation:
         s = self._strengths
         return {
             "wheels": bool((self._wheel_gain != 1).any() or (self._wheel_bias != 0).any()),
-            "frames": bool((s["pixel_noise"] > 0).any() or (s["vignette"] > 0).any() or (s["blur_px"] > BLUR_MIN_PX).any()),
+            "frames": bool((s["pixel_noise"] > 0).any()) or self._effects.changes_frames,
             "repeats": bool((s["frame_repeat"] > 0).any()),
             "ranges": bool((s["range_noise_m"] > 0).any() or (s["range_dropout"] > 0).any()),
             "exposure": bool((self._exposure_speed > 0).any()),
@@ -343,7 +342,7 @@ class Simulation:
                 if state is not None:
                     self._condition_rngs[i].bit_generator.state = state
             self._commands = np.array(snapshot["commands"], dtype=np.float64)
-            self._noise_keys = np.array(snapshot.get("noise_keys", np.zeros(self.num_robots)), dtype=np.uint64)
+            self._noise_keys = np.array(snapshot.get("noise_keys", np.arange(self.num_robots)), dtype=np.uint64)
             self._last_images = np.array(snapshot["last_images"], dtype=np.uint8)
             self._has_last_image = np.array(snapshot["has_last_image"], dtype=bool)
             self._exposure_gain = np.array(snapshot.get("exposure_gain", np.ones(self.num_robots)), dtype=np.float64)

@@ -164,10 +164,11 @@ def gaussian(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
 
 
-# A robot's per-step strengths, (N,) arrays of one record per robot: what ImageEffects, the
-# range sensors, the frame repeats, the action delay and the latency (in physics substeps) read at each step.
-STRENGTHS = np.dtype([("pixel_noise", "f8"), ("vignette", "f8"), ("blur_px", "f8"), ("frame_repeat", "f8"),
-                      ("range_noise_m", "f8"), ("range_dropout", "f8"), ("action_delay", "i8"), ("latency_substeps", "i8")])  # fmt: skip
+# A robot's per-step strengths, (N,) arrays of one record per robot: what the pixel noise, the
+# range sensors, the frame repeats, the action delay and the latency (in physics substeps) read at
+# each step (the vignette and the blur are ImageEffects' own, set with the conditions).
+STRENGTHS = np.dtype([("pixel_noise", "f8"), ("frame_repeat", "f8"), ("range_noise_m", "f8"), ("range_dropout", "f8"),
+                      ("action_delay", "i8"), ("latency_substeps", "i8")])  # fmt: skip
 BLUR_MIN_PX = 0.05  # a blur narrower than this leaves the image as it is
 
 
@@ -186,8 +187,7 @@ class ImageEffects:
         # each robot's blur as OpenCV's gaussian kernel for float images, centred in a row wide
         # enough for the widest blur a configuration may ask for
         self.kernels = np.zeros((num_robots, 2 * _blur_radius(RandomizationConfig.LIMITS["blur_px"][1]) + 1), np.float32)
-        self.kernels[:, self.kernels.shape[1] // 2] = 1.0
-        self.radii = np.zeros(num_robots, np.int64)
+        self.radii = np.zeros(num_robots, np.int64)  # 0: no blur
         # Each frame's noise is a window of one fixed gaussian sequence at a random offset: one
         # draw per frame instead of one per pixel, and no two frames alike.
         self.frame_size = h * w * shape[2]
@@ -200,8 +200,14 @@ class ImageEffects:
         radius = _blur_radius(sigma_px) if sigma_px > BLUR_MIN_PX else 0
         centre = self.kernels.shape[1] // 2
         self.kernels[robot] = 0.0
-        self.kernels[robot, centre - radius : centre + radius + 1] = cv2.getGaussianKernel(2 * radius + 1, sigma_px, cv2.CV_32F)[:, 0] if radius else 1.0
+        if radius:
+            self.kernels[robot, centre - radius : centre + radius + 1] = cv2.getGaussianKernel(2 * radius + 1, sigma_px, cv2.CV_32F)[:, 0]
         self.radii[robot] = radius
+
+    @property
+    def changes_frames(self) -> bool:
+        """Whether any robot's lens dims or blurs its frames (pixel noise comes with each frame)."""
+        return bool((self.vignettes > 0).any() or (self.radii > 0).any())
 
     def __call__(self, images: np.ndarray, robots: np.ndarray, noise_std: np.ndarray, noise_draws: np.ndarray) -> None:
         """Apply the effects of robots ``robots`` to their images ``images`` (len(robots), H, W, 3)
