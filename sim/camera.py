@@ -1,11 +1,12 @@
-"""A perspective camera on the robot, rendered for a batch of robots with numpy and OpenCV.
+"""A perspective camera on the robot, rendered for a batch of robots with numpy, OpenCV and
+two compiled loops (sim.kernels).
 
-Everything that depends only on the camera is computed once: each pixel's ray, where it
-meets the floor, which pixels see the robot's own body. Per step, those floor points are
-moved to the robot's pose and read from the track's class map in one ``cv2.transform`` and
-one ``cv2.remap``. Off the road is solid wall at least ``wall_height_m`` tall, so along an
-image column, from the bottom row up, everything past the first wall point is wall. Floor
-points are also taken half-way between rows so that no wall slips between two rows.
+Everything that depends only on the camera's mount is computed once per mount: each pixel's
+ray, where it meets the floor, which pixels see the robot's own body. Per step, those floor
+points are moved to the robot's pose and read from the track's class map in one
+``cv2.transform`` and one ``cv2.remap``. Off the road is solid wall at least ``wall_height_m``
+tall, so along an image column, from the bottom row up, everything past the first wall point is
+wall. Floor points are also taken half-way between rows so that no wall slips between two rows.
 """
 
 from __future__ import annotations
@@ -82,78 +83,41 @@ class Camera:
         self.config = config
         self.track = track
         w, h = config.capture_size
-        lens = config.intrinsics()
-        # pixel centres and half-way rows (OpenCV pixel coordinates), bottom row first: each
-        # column's samples run from the nearest floor point outwards
-        ys = np.arange(2 * h - 1, -1, -1) / 2
-        uu, vv = lens.normalised(np.arange(w, dtype=np.float64)[None, :], ys[:, None])  # right and down on the image, (2H, W) as broadcast
-        forward, left, up = _camera_axes(config)
-        dx, dy, dz = (forward[k] - uu * left[k] - vv * up[k] for k in range(3))  # each ray, in the robot's frame
-        cam_x, cam_h = config.forward_m, config.height_m
-
-        descending = dz < -1e-9
-        depth = np.maximum(-dz, 1e-9)  # how fast each ray descends (rising ones: never divided by)
-        t_floor = np.where(descending, cam_h / depth, 0.0)
-        # A rising ray meets no floor: it is wall unless it clears the walls' top before the
-        # farthest wall the column sees; its sample stays under the robot and never blocks.
-        # Stored column by column, nearest sample first, so each column's first wall is one argmax;
-        # a last sample far off the map reads as wall, so every column has one.
-        floor_local = np.full((w, 2 * h + 1, 2), 1e6, np.float32)
-        floor_local[:, :-1, 0] = ((cam_x + t_floor * dx) * descending).T
-        floor_local[:, :-1, 1] = (t_floor * dy).T
-        horizontal = np.sqrt(dx * dx + dy * dy)
-        rho = np.full((w, 2 * h + 1), np.inf)
-        rho[:, :-1] = np.where(descending, t_floor * horizontal, np.inf).T
-        centres = slice(-1, None, -2)  # the pixel centres' rows, top row first
-        rising = ~descending[centres]
-        if cam_h > robot.body_height_m:  # where each pixel's ray crosses the body's top: inside its outline?
-            t_body = np.where(rising, 0.0, (cam_h - robot.body_height_m) / depth[centres])
-            body_x, body_y = cam_x + t_body * dx[centres], t_body * dy[centres]
-            is_body = ~rising & (body_x * body_x + body_y * body_y <= robot.body_radius_m**2)
-        else:
-            is_body = np.zeros((h, w), bool)
         self.geometry = Geometry(
-            floor_local=floor_local,  # (W, 2H+1, 2)
-            is_body=is_body,
-            rising=rising,
-            any_rising=np.bool_(rising.any()),
-            floor_rho=rho,
-            rising_slope=(dz / horizontal)[centres],
-            wall_top=np.float64(track.config.wall_height_m - cam_h),
+            floor_local=np.empty((w, 2 * h + 1, 2), np.float32),
+            is_body=np.empty((h, w), bool),
+            rising=np.empty((h, w), bool),
+            any_rising=np.zeros((), bool),
+            floor_rho=np.empty((w, 2 * h + 1)),
+            rising_slope=np.empty((h, w)),
+            wall_top=np.zeros(()),
         )
+        self.geometry.trace(config, robot, track)
         self.sample_index = np.arange(2 * h + 1, dtype=np.int16)
 
-    def render(self, poses: np.ndarray, class_map: np.ndarray | None = None, geometry: Geometry | None = None) -> np.ndarray:
+    def render(self, poses: np.ndarray, class_map: np.ndarray | None = None, geometry: Geometry | None = None, mounts: np.ndarray | None = None) -> np.ndarray:
         """(N, H, W) classes at the capture size seen from poses (N, 3), read from ``class_map``
-        (the track's by default); ``geometry`` stacks one per pose where the robots' mounts differ."""
+        (the track's by default); where the robots' mounts differ, pose n through row ``mounts[n]``
+        (n by default) of ``geometry``, which stacks one per robot."""
+        from sim.kernels import paint_over_the_horizon  # compiled on first use (numba), cached on disk after
+
         g = self.geometry if geometry is None else geometry
-        samples = self.track.classes_at(g.floor_local, poses, class_map)
+        if geometry is None:  # one mount for all: the rays' fields as a stack of one
+            floor_local, is_body, mounts = g.floor_local, g.is_body, np.zeros(len(poses), np.intp)
+            rays = (g.any_rising.reshape(1), g.rising[None], g.floor_rho[None], g.rising_slope[None], g.wall_top.reshape(1))
+        else:
+            floor_local, is_body = (g.floor_local, g.is_body) if mounts is None else (g.floor_local[mounts], g.is_body[mounts])
+            mounts = np.arange(len(poses)) if mounts is None else mounts
+            rays = (g.any_rising, g.rising, g.floor_rho, g.rising_slope, g.wall_top)
+        samples = self.track.classes_at(floor_local, poses, class_map)
         blocked = samples == WALL  # (N, W, 2H+1)
         first_wall = blocked.argmax(axis=2).astype(np.int16)
         # Walls are tall: a sample is hidden if it, or anything nearer in its column, is wall.
         np.copyto(samples, WALL, where=self.sample_index >= first_wall[..., None])
         out = samples[:, :, -2::-2].transpose(0, 2, 1).copy()  # pixel centres, image order: (N, H, W)
-        np.copyto(out, BODY, where=g.is_body)
-        if g.any_rising.ndim:  # mounts differ: only the robots whose cameras see over the horizon
-            robots = np.flatnonzero(g.any_rising)
-            if len(robots):  # their rays alone: the floor points are not needed here
-                seen = out[robots]
-                self._paint_over_the_horizon(seen, blocked[robots], g.rising[robots], g.floor_rho[robots], g.rising_slope[robots], g.wall_top[robots])
-                out[robots] = seen
-        elif g.any_rising:
-            self._paint_over_the_horizon(out, blocked, g.rising, g.floor_rho, g.rising_slope, g.wall_top)
+        np.copyto(out, BODY, where=is_body)
+        paint_over_the_horizon(out, blocked, mounts, *rays, SKY, WALL)
         return out
-
-    @staticmethod
-    def _paint_over_the_horizon(out: np.ndarray, blocked: np.ndarray, rising: np.ndarray, floor_rho: np.ndarray,
-                                rising_slope: np.ndarray, wall_top: np.ndarray) -> None:  # fmt: skip
-        """A rising ray sees sky if it clears the walls' top above the nearest wall of its column, else wall
-        (the rays' fields of Geometry: one mount's, or one per robot of ``out``)."""
-        nearest_wall = np.where(blocked, floor_rho, np.inf).min(axis=2)  # (N, W)
-        rising_z = nearest_wall[:, None, :] * rising_slope
-        sky = rising & ~(rising_z < np.reshape(wall_top, (-1, 1, 1)))
-        out[sky] = SKY
-        out[rising & ~sky] = WALL
 
 
 @dataclass
@@ -168,15 +132,27 @@ class Geometry:
     rising_slope: np.ndarray  # (H, W) rise per metre of the rising rays
     wall_top: np.ndarray  # the walls' top above the camera, m
 
+    def trace(self, config: CameraConfig, robot: RobotConfig, track: Track, index: int | tuple = ()) -> None:
+        """Fill this geometry (or, where it stacks one per robot, robot ``index``'s) with the rays
+        of a camera mounted as ``config``: where each meets the floor (a rising ray meets none: its
+        sample stays under the robot and never blocks), how far that is, whether it sees the
+        robot's body, and how steeply it rises (sim.kernels.camera_geometry)."""
+        from sim.kernels import camera_geometry  # compiled on first use (numba), cached on disk after
+
+        w, h = config.capture_size
+        ys = np.arange(2 * h - 1, -1, -1) / 2  # the half-way rows and the pixel centres, bottom row first
+        uu, vv = config.intrinsics().normalised(np.arange(w, dtype=np.float64)[None, :], ys[:, None])
+        axes = (np.array(axis) for axis in _camera_axes(config))
+        self.any_rising[index] = camera_geometry(uu, vv, *axes, config.forward_m, config.height_m, robot.body_height_m, robot.body_radius_m,
+                                                 self.floor_local[index], self.floor_rho[index], self.is_body[index], self.rising[index], self.rising_slope[index])  # fmt: skip
+        self.wall_top[index] = track.config.wall_height_m - config.height_m
+
     def stacked(self, num_robots: int) -> Geometry:
         return Geometry(**{name: np.repeat(np.asarray(value)[None], num_robots, axis=0) for name, value in self.__dict__.items()})
 
     def set(self, robot: int, other: Geometry) -> None:
         for name, value in other.__dict__.items():
             getattr(self, name)[robot] = value
-
-    def take(self, robots: np.ndarray) -> Geometry:
-        return Geometry(**{name: value[robots] for name, value in self.__dict__.items()})
 
 
 class CameraRig:
@@ -203,7 +179,10 @@ class CameraRig:
                 return
             self.mounts = [camera.geometry.stacked(self.num_robots) for camera in self.cameras]
         for stack, shared, config in zip(self.mounts, self.cameras, cameras or [None] * len(self.cameras)):
-            stack.set(robot, shared.geometry if config is None else Camera(config, self.robot, self.track).geometry)
+            if config is None:
+                stack.set(robot, shared.geometry)
+            else:
+                stack.trace(config, self.robot, self.track, robot)
         self.mounted[robot] = cameras is not None
 
     def paint(self, robot: int | np.ndarray, colours: np.ndarray) -> None:
@@ -219,7 +198,7 @@ class CameraRig:
         if self.mounts is None or not self.mounted[robots].any():
             return [camera.render(poses, self.class_map) for camera in self.cameras]
         every = len(robots) == self.num_robots and bool((robots == np.arange(self.num_robots)).all())
-        return [camera.render(poses, self.class_map, stack if every else stack.take(robots)) for camera, stack in zip(self.cameras, self.mounts)]
+        return [camera.render(poses, self.class_map, stack, None if every else robots) for camera, stack in zip(self.cameras, self.mounts)]
 
     def classes(self, poses: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """(N, H, W) classes at the capture size, the cameras side by side, seen from poses (N, 3)."""

@@ -18,14 +18,16 @@ from robot_bridge.kinematics import SlewLimiter, fastest_twist, twist_to_wheels,
 from sim.camera import NUM_CLASSES, CameraRig, palette
 from sim.config import SimConfig, TrackConfig
 from sim.physics import PhysicsWorld, substeps_for
-from sim.randomization import (FRAME_REPEAT, PIXEL_NOISE, RANGE_NOISE, STRENGTHS, Conditions, ImageEffects, draw, expose,
-                               gaussian, moved_camera, step_uniforms)  # fmt: skip
+from sim.randomization import (FRAME_REPEAT, PIXEL_NOISE, STRENGTHS, Conditions, ImageEffects, add_range_noise, draw, expose, moved_camera,
+                               step_uniforms)  # fmt: skip
 from sim.reward import is_backward, is_far, rewards
 from sim.sensors import RangeSensors
 from sim.track import RANDOM, Track, build_track
 
 
 LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601, as the observation's gray
+# The randomised parts of a step, each run only where some robot's conditions need it.
+STEP_PARTS = ("wheels", "frames", "repeats", "ranges", "exposure", "latency")
 
 
 @dataclass
@@ -101,7 +103,8 @@ class Simulation:
         self._response = np.ones(num_robots, [("light", "f8", 3), ("contrast", "f8"), ("gamma", "f8")])
         self._last_images = np.zeros((num_robots, *config.image_shape), np.uint8)
         self._has_last_image = np.zeros(num_robots, bool)
-        self._uses = self._what_steps_use()
+        self._needs = np.zeros((num_robots, len(STEP_PARTS)), bool)
+        self._note_needs(range(num_robots))
         self.range_angles = self.range_sensors.angles
         self.track_index = np.zeros(num_robots, np.intp)
         self.progress = np.zeros(num_robots)  # metres along the road since the episode began
@@ -195,7 +198,7 @@ class Simulation:
         self._exposure_speed[i] = min(1.0, self.config.exposure.speed + conditions.exposure_speed)
         self._effects.set_vignette(i, conditions.vignette)
         self._effects.set_blur(i, conditions.blur_px)
-        self._uses = self._what_steps_use()
+        self._note_needs([i])
         self.cameras.mount(i, [moved_camera(c, conditions) for c in self.config.cameras] if conditions.camera_offsets else None)
         if conditions.colour_shift.size or conditions.texture or conditions.changes_response or self._exposure_speed[i] > 0 or self.cameras.palettes is not None:
             shift = conditions.colour_shift if conditions.colour_shift.size else None
@@ -208,17 +211,20 @@ class Simulation:
             grown[:, : self._commands.shape[1]] = self._commands
             self._commands = grown
 
-    def _what_steps_use(self) -> dict[str, bool]:
-        """Which of a step's randomised parts any robot needs, so that the clean world pays nothing for them."""
-        s = self._strengths
-        return {
-            "wheels": bool((self._wheel_gain != 1).any() or (self._wheel_bias != 0).any()),
-            "frames": bool((s["pixel_noise"] > 0).any()) or self._effects.changes_frames,
-            "repeats": bool((s["frame_repeat"] > 0).any()),
-            "ranges": bool((s["range_noise_m"] > 0).any() or (s["range_dropout"] > 0).any()),
-            "exposure": bool((self._exposure_speed > 0).any()),
-            "latency": bool((s["latency_substeps"] > 0).any()),
-        }
+    def _note_needs(self, robots) -> None:
+        """Note which of a step's randomised parts (STEP_PARTS) robots ``robots`` need: a step runs
+        those that any robot needs, so that the clean world pays nothing for them."""
+        for i in robots:
+            s = self._strengths[i]
+            self._needs[i] = (
+                (self._wheel_gain[i] != 1).any() or (self._wheel_bias[i] != 0).any(),
+                s["pixel_noise"] > 0 or self._effects.changes_frames(i),
+                s["frame_repeat"] > 0,
+                s["range_noise_m"] > 0 or s["range_dropout"] > 0,
+                self._exposure_speed[i] > 0,
+                s["latency_substeps"] > 0,
+            )
+        self._uses = dict(zip(STEP_PARTS, self._needs.any(axis=0).tolist()))
 
     def _noisy_steps(self, i: int) -> bool:
         """Whether robot i's steps draw noise: its pixels, repeated frames or ranges."""
@@ -231,12 +237,8 @@ class Simulation:
         cfg = self.config.ranges
         if not self._uses["ranges"]:
             return ranges
-        strengths, n = self._strengths[robots], cfg.count
-        u = step_uniforms(self._noise_keys[robots], self.episode_steps[robots], RANGE_NOISE, 3 * n)
-        noise = strengths["range_noise_m"][:, None] * gaussian(u[:, :n], u[:, n : 2 * n])
-        dropped = u[:, 2 * n :] < strengths["range_dropout"][:, None]
-        ranges = np.maximum(ranges + noise, cfg.min_m)  # inf stays inf
-        ranges[dropped | (ranges > cfg.max_m)] = np.inf
+        s = self._strengths
+        add_range_noise(ranges, robots, self._noise_keys, self.episode_steps, s["range_noise_m"], s["range_dropout"], cfg.min_m, cfg.max_m)
         return ranges
 
     def step(self, actions: np.ndarray, rngs: list[np.random.Generator]) -> StepResult:

@@ -156,12 +156,19 @@ def step_uniforms(keys: np.ndarray, steps: np.ndarray, stream: int, count: int) 
     is rendered."""
     from sim.kernels import hashed_uniforms
 
-    return hashed_uniforms(keys.astype(np.uint64), steps.astype(np.int64), stream, _STREAMS, count)
+    return hashed_uniforms(keys.astype(np.uint64, copy=False), steps.astype(np.int64, copy=False), stream, _STREAMS, count)
 
 
-def gaussian(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Standard normal draws from two arrays of uniform ones in [0, 1) (Box-Muller)."""
-    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+def add_range_noise(ranges: np.ndarray, robots: np.ndarray, keys: np.ndarray, steps: np.ndarray, noise_m: np.ndarray, dropout: np.ndarray,
+                    min_m: float, max_m: float) -> None:  # fmt: skip
+    """In place on ``ranges`` (K, n) metres, row k robot ``robots[k]``'s (its key and step as in
+    step_uniforms; ``keys``, ``steps``, ``noise_m`` and ``dropout`` hold every robot's): gaussian
+    noise of ``noise_m`` metres, no reading nearer than ``min_m``, and none (inf) where the robot's
+    ``dropout`` share of readings drop out or it reads past ``max_m``."""
+    from sim.kernels import add_range_noise as add
+
+    add(ranges, robots.astype(np.int64, copy=False), keys.astype(np.uint64, copy=False), steps.astype(np.int64, copy=False), RANGE_NOISE, _STREAMS,
+        noise_m.astype(np.float64, copy=False), dropout.astype(np.float64, copy=False), float(min_m), float(max_m))  # fmt: skip
 
 
 # A robot's per-step strengths, (N,) arrays of one record per robot: what the pixel noise, the
@@ -204,10 +211,9 @@ class ImageEffects:
             self.kernels[robot, centre - radius : centre + radius + 1] = cv2.getGaussianKernel(2 * radius + 1, sigma_px, cv2.CV_32F)[:, 0]
         self.radii[robot] = radius
 
-    @property
-    def changes_frames(self) -> bool:
-        """Whether any robot's lens dims or blurs its frames (pixel noise comes with each frame)."""
-        return bool((self.vignettes > 0).any() or (self.radii > 0).any())
+    def changes_frames(self, robot: int) -> bool:
+        """Whether the robot's lens dims or blurs its frames (pixel noise comes with each frame)."""
+        return bool(self.vignettes[robot] > 0 or self.radii[robot] > 0)
 
     def __call__(self, images: np.ndarray, robots: np.ndarray, noise_std: np.ndarray, noise_draws: np.ndarray) -> None:
         """Apply the effects of robots ``robots`` to their images ``images`` (len(robots), H, W, 3)
@@ -216,7 +222,8 @@ class ImageEffects:
         from sim.kernels import apply_frame_effects  # compiled on first use (numba), cached on disk after
 
         starts = (noise_draws * (len(self.noise_bank) - self.frame_size)).astype(np.int64)
-        apply_frame_effects(images, robots.astype(np.int64), self.corner_falloff, self.vignettes, self.kernels, self.radii, noise_std.astype(np.float32), starts, self.noise_bank)
+        apply_frame_effects(images, robots.astype(np.int64, copy=False), self.corner_falloff, self.vignettes, self.kernels, self.radii,
+                            noise_std.astype(np.float32), starts, self.noise_bank)  # fmt: skip
 
 
 def _blur_radius(sigma_px: float) -> int:

@@ -149,7 +149,7 @@ def test_range_dropouts_and_repeated_frames_come_at_their_rates():
 
 
 def test_step_noise_is_a_hash_of_the_episode_key_and_the_step():
-    from sim.randomization import FRAME_REPEAT, PIXEL_NOISE, gaussian, step_uniforms
+    from sim.randomization import FRAME_REPEAT, PIXEL_NOISE, add_range_noise, step_uniforms
 
     keys, steps = np.array([1, 1, 2], np.uint64), np.array([5, 6, 5])
     u = step_uniforms(keys, steps, PIXEL_NOISE, 1000)
@@ -159,8 +159,24 @@ def test_step_noise_is_a_hash_of_the_episode_key_and_the_step():
     assert not np.isclose(u[0], step_uniforms(keys, steps, FRAME_REPEAT, 1000)[0]).any()  # another stream
     many = step_uniforms(np.arange(200, dtype=np.uint64), np.zeros(200, np.int64), PIXEL_NOISE, 500).ravel()
     assert abs(many.mean() - 0.5) < 0.005 and abs(np.corrcoef(many[:-1], many[1:])[0, 1]) < 0.01
-    normal = gaussian(many[: len(many) // 2], many[len(many) // 2 :])
-    assert abs(normal.mean()) < 0.01 and abs(normal.std() - 1) < 0.01
+    # range noise: gaussian of the robot's strength, readings dropped at its rate, none nearer than min_m or past max_m
+    readings, keys, steps = np.full((200, 500), 1.0), np.arange(200, dtype=np.uint64), np.zeros(200, np.int64)
+    noisy = readings.copy()
+    add_range_noise(noisy, np.arange(200), keys, steps, np.full(200, 0.01), np.zeros(200), 0.02, 2.0)
+    normal = (noisy - 1.0) / 0.01
+    assert abs(normal.mean()) < 0.01 and abs(normal.std() - 1) < 0.01 and abs(np.corrcoef(normal[:, :-1].ravel(), normal[:, 1:].ravel())[0, 1]) < 0.01
+    again = readings.copy()
+    add_range_noise(again, np.arange(200), keys, steps, np.full(200, 0.01), np.zeros(200), 0.02, 2.0)
+    assert np.array_equal(noisy, again)
+    some = readings[[150, 3]].copy()
+    add_range_noise(some, np.array([150, 3]), keys, steps, np.full(200, 0.01), np.zeros(200), 0.02, 2.0)
+    assert np.array_equal(some, noisy[[150, 3]])  # a row is its robot's, whichever robots are read
+    dropped = readings.copy()
+    add_range_noise(dropped, np.arange(200), keys, steps, np.zeros(200), np.where(keys < 100, 0.25, 0.0), 0.02, 2.0)
+    assert 0.24 < np.isinf(dropped[:100]).mean() < 0.26 and np.isfinite(dropped[100:]).all() and (dropped[100:] == 1.0).all()
+    edges = np.array([[0.0, 0.5, 2.5, np.inf]])
+    add_range_noise(edges, np.zeros(1, int), keys[:1], steps[:1], np.zeros(1), np.zeros(1), 0.02, 2.0)
+    assert edges.tolist() == [[0.02, 0.5, np.inf, np.inf]]
 
 
 def test_the_compiled_frame_effects_are_opencvs_blur_with_the_vignette_and_the_noise():
