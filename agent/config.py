@@ -167,17 +167,21 @@ def _fast() -> dict[str, Any]:
 
 def _robust() -> dict[str, Any]:
     """The fast preset in a randomised world (sim.randomization.ROBUST_RANGES, widening over the
-    first 60,000 env steps), half of its episodes on a pool of random roads, paid more for
-    progress so that rocking in place never pays as well as driving when the view is hard to
-    read, and charged for each step close to a wall, so that the robot keeps a margin that a
-    camera mounted a little differently does not use up. Episodes of at most 500 steps, so that a run meets four times as many draws of the
-    conditions; every sampled stack shifted by up to 2 pixels (DrQ), so that the network does not
-    hang on where exactly the road lies in the image, which the camera's mount moves;
-    three-step returns, which carry the cost of a drift towards a wall back to the steering that
-    began it. Evaluations score the full ranges in ten 500-step episodes, ten draws of the
-    conditions, by their far steps while driving (``driving_far_fraction``): what a network in a
-    hard world falls short of is far steps, not metres, and a network that rocks in place scores
-    nothing by it. One below 0.6 of the best restores the best target network."""
+    first 60,000 env steps), each parameter drawn in half of the episodes and left at its
+    identity in the others: training then meets worlds changed in a few ways, as a real robot's
+    is, and worlds near the clean one, which networks that only ever saw everything changed at
+    once could not drive. Half of its episodes on a pool of random roads; paid more for progress
+    so that rocking in place never pays as well as driving when the view is hard to read, and
+    charged for each step close to a wall, so that the robot keeps a margin that a camera mounted
+    a little differently does not use up. Episodes of at most 500 steps, so that a run meets
+    four times as many draws of the conditions; every sampled stack shifted by up to 2 pixels
+    (DrQ), so that the network does not hang on where exactly the road lies in the image, which
+    the camera's mount moves; three-step returns, which carry the cost of a drift towards a wall
+    back to the steering that began it. Evaluations draw their worlds as training does, in ten
+    500-step episodes, and score them by their far steps while driving
+    (``driving_far_fraction``): what a network in a hard world falls short of is far steps, not
+    metres, and a network that rocks in place scores nothing by it. One below 0.6 of the best
+    restores the best target network."""
     from robot_bridge.tomlconfig import merge
     from sim.randomization import ROBUST_RANGES
 
@@ -190,7 +194,7 @@ def _robust() -> dict[str, Any]:
             "sim": {
                 "max_episode_steps": 500,
                 "reward": {"progress_per_m": 200.0, "otherwise": -10.0},
-                "randomization": ROBUST_RANGES,
+                "randomization": {**ROBUST_RANGES, "chance": 0.5},
                 "track": {"random_fraction": 0.5},
             },
             "dqn": {"n_step": 3, "augment_shift_px": 2, "best_target": {"ratio": 0.6, "metric": "driving_far_fraction"}},

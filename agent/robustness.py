@@ -156,10 +156,11 @@ EDGES: tuple[Condition, ...] = (
 
 
 def random_worlds(count: int = 30, seed: int = 0) -> tuple[Condition, ...]:
-    """``count`` worlds drawn from the robust preset's ranges as its training draws them, every
-    parameter at once (sim.randomization.draw), every other one on a random road of a width
-    from the training pool's range, which it never trains on: how a policy copes across its
-    training distribution rather than with one change at a time. Seeded: the same worlds every time."""
+    """``count`` worlds drawn from the robust preset's ranges (sim.randomization.draw), every
+    parameter drawn at once (its training leaves each at its identity in half of the episodes),
+    every other world on a random road of a width from the training pool's range, which it never
+    trains on: how a policy copes across its training distribution rather than with one change
+    at a time. Seeded: the same worlds every time."""
     from robot_bridge.tomlconfig import from_dict
     from sim.camera import NUM_CLASSES
     from sim.config import RandomizationConfig, TrackConfig

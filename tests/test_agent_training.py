@@ -79,7 +79,8 @@ def test_n_step_returns_and_a_rule_watching_another_metric_train_end_to_end(tmp_
 def test_the_evaluation_env_cuts_episodes_and_draws_fewer_changes_when_asked():
     config = preset("robust", {"evaluation": {"chance": 0.25}})
     env = evaluation_env(config)
-    assert env.config.max_episode_steps == 500 and env.config.randomization.chance == 0.25
+    assert config.sim.randomization.chance == 0.5  # the robust preset draws each parameter in half of its episodes
+    assert env.config.max_episode_steps == 500 and env.config.randomization.chance == 0.125  # a quarter of those
     assert evaluation_env(preset("robust")).config.randomization == config.sim.randomization  # as training by default
 
 
