@@ -550,6 +550,21 @@ def cmd_bridge(args: argparse.Namespace) -> None:
         hardware.close()
 
 
+def cmd_estop(args: argparse.Namespace) -> None:
+    from robot_bridge.estop import send_estop
+    from robot_bridge.session import SessionOptions, open_session
+
+    options = SessionOptions.from_args(args)
+    what = "release" if args.release else "stop"
+    with open_session(options) as session:
+        reached = send_estop(session, options.keys, engage=not args.release, wait_s=args.timeout)
+    if not reached:
+        where = ", ".join(options.listen + options.connect) or "the default endpoints"
+        raise UserError(f"sent the {what} on {options.keys.estop}, but no robot listened there within {args.timeout:g} s "
+                        f"(on {where}): is the bridge running, and are --connect and --namespace the robot's?")  # fmt: skip
+    print(f"dqnbot estop: {options.keys.estop}: " + ("released: the robot obeys cmd_vel again" if args.release else "STOP latched until 'dqnbot estop --release'"))
+
+
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from agent.reproduce import reproduce
 
@@ -911,6 +926,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many periods")
     p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_bridge)
+
+    p = command(
+        "estop",
+        help="latch a robot's stop (its e-stop), or release it",
+        description="Publish true on <ns>/estop: the bridge (or simulator) stops its motors and ignores cmd_vel until released. "
+        "Any well-formed Bool true stops it, so 'z_put -k dqnbot/estop -p true' or a ROS 2 std_msgs/Bool does too; only this "
+        "command's --release (a CDR Bool false with dqnbot's attachment) releases it (docs/hardware.md).",
+    )
+    p.add_argument("--release", action="store_true", help="release the stop instead: the robot obeys cmd_vel again")
+    p.add_argument("--timeout", type=positive, default=3.0, help="seconds to wait for the robot's subscription (default 3)")
+    add_session_arguments(p)
+    p.set_defaults(func=cmd_estop)
 
     p = command(
         "record",

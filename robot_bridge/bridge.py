@@ -20,7 +20,7 @@ from robot_bridge import protocol
 from robot_bridge.config import RobotConfig
 from robot_bridge.drivers import Camera, DriveTrain, HardwareError, RangeArray
 from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
-from robot_bridge.node import Node, StatusLine, decode_incoming
+from robot_bridge.node import Node, StatusLine, decode_estop, decode_incoming
 from robot_bridge.protocol import Keys
 from robot_bridge.safety import CommandGate
 
@@ -118,13 +118,17 @@ class Bridge(Node):
         self.announce("bridge")
 
     def handle(self, item) -> None:
+        if item.topic == "estop":
+            engaged = decode_estop(item, self.counters)
+            if engaged is not None:
+                self.gate.set_estop(engaged)
+            self.drive()
+            return
         decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
         if decoded is None:
             return
         message, meta = decoded
-        if item.topic == "estop":
-            self.gate.set_estop(message.value)
-        elif not self.gate.offer(message, meta):
+        if not self.gate.offer(message, meta):
             self.counters.out_of_order = self.gate.freshness.out_of_order
             self.counters.stale = self.gate.freshness.stale
         self.drive()

@@ -169,6 +169,18 @@ def decode_incoming(item: Incoming, topic_type: str, counters: Counters, check=N
     return message, meta
 
 
+def decode_estop(item: Incoming, counters: Counters) -> bool | None:
+    """What an e-stop sample asks: True to stop, False to release, None if it is malformed
+    (counted as a reject). Stopping is always easy: any well-formed Bool true stops
+    (``protocol.asks_to_stop``), from whoever the zenoh access control lets publish. Releasing
+    takes what every command takes: a CDR Bool false, its encoding and a dqnbot attachment."""
+    if protocol.asks_to_stop(item.payload):
+        counters.decoded[item.topic] = counters.decoded.get(item.topic, 0) + 1
+        return True
+    decoded = decode_incoming(item, protocol.BOOL, counters)
+    return None if decoded is None else bool(decoded[0].value)
+
+
 class Node:
     """A zenoh node: its subscriptions feed one ``Inbox`` (read by the node's own loop), its
     samples are counted in ``Counters``, its publishers are declared once, and a liveliness

@@ -320,6 +320,25 @@ def from_ros(ros, msgtype: str) -> object:
     raise ProtocolError(f"unexpected message type {msgtype}")
 
 
+STOP_TEXTS = (b"true", b"1")  # what zenoh's z_put, or any tool that sends text, may put on the e-stop's key
+
+
+def asks_to_stop(payload: bytes) -> bool:
+    """Whether an e-stop sample's payload is a Bool ``true`` in any well-formed shape: the text
+    ``true`` or ``1`` (any case, spaces around), or a CDR ``std_msgs/Bool`` whose value is 1,
+    whatever the sample's encoding and attachment say (a ROS 2 node's, through
+    zenoh-bridge-ros2dds or rmw_zenoh, carries no dqnbot attachment)."""
+    payload = bytes(payload)
+    if payload.strip().lower() in STOP_TEXTS:
+        return True
+    if not 5 <= len(payload) <= 8 or payload[4] != 1 or any(payload[5:]):  # header, the value, at most CDR's padding
+        return False
+    try:
+        return bool(typestore().deserialize_cdr(payload, BOOL).data)
+    except Exception:  # rosbags raises assorted errors on garbage
+        return False
+
+
 def decode(payload: bytes, encoding: str, expected: str) -> object:
     """Decode a sample that should hold message type ``expected``; ProtocolError if it does not."""
     if encoding != encoding_for(expected):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from robot_bridge import protocol
 from robot_bridge.kinematics import wheels_to_twist
-from robot_bridge.node import Node, StatusLine, decode_incoming
+from robot_bridge.node import Node, StatusLine, decode_estop, decode_incoming
 from robot_bridge.protocol import Keys, Meta
 from robot_bridge.safety import CommandGate
 from sim.config import SimConfig
@@ -91,14 +91,15 @@ class SimNode(Node):
         if item.topic == "reset":
             self._reply_reset(item)
             return None
-        topic_type = protocol.TOPIC_TYPES[item.topic]
-        decoded = decode_incoming(item, topic_type, self.counters)
+        if item.topic == "estop":
+            engaged = decode_estop(item, self.counters)
+            if engaged is not None:
+                self.gate.set_estop(engaged)
+            return None
+        decoded = decode_incoming(item, protocol.TOPIC_TYPES[item.topic], self.counters)
         if decoded is None:
             return None
         message, meta = decoded
-        if item.topic == "estop":
-            self.gate.set_estop(bool(message.value))
-            return None
         if not self.gate.offer(message, meta):
             self.counters.out_of_order = self.gate.freshness.out_of_order
             return None
