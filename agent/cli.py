@@ -508,46 +508,86 @@ def cmd_score(args: argparse.Namespace) -> None:
 
 
 def cmd_bridge(args: argparse.Namespace) -> None:
-    from robot_bridge.bridge import Bridge, check, open_hardware
+    from robot_bridge.bridge import Bridge, open_hardware
     from robot_bridge.config import RobotConfig
     from robot_bridge.session import SessionOptions, open_session
     from robot_bridge.tomlconfig import load_toml
 
     config = load_toml(RobotConfig, args.config) if args.config else RobotConfig()
-    if args.fake_hardware:
-        from robot_bridge.fake import open_fake_hardware
-
-        def hardware_factory(config):
-            return open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
-    elif args.camera_source or args.fake_range:
+    if args.fake_hardware and args.sitl:
+        raise UserError("--fake-hardware and --sitl are two different robots: choose one")
+    if (args.camera_source or args.fake_range) and not args.fake_hardware:
         raise UserError("--camera-source and --fake-range go with --fake-hardware")
-    else:
-        hardware_factory = open_hardware
-    if args.check:
-        if not check(config, hardware_factory):
-            raise UserError("hardware check failed")
-        return
-    if args.snapshot:
-        from robot_bridge.snapshot import snapshots
-        from robot_bridge.drivers import open_camera
-        from robot_bridge.fake import fake_camera
+    if args.world and not args.sitl:
+        raise UserError("--world goes with --sitl (the world the simulated robot drives in)")
+    world = None
+    if args.sitl:
+        from sim.sitl import load_world
 
-        camera = fake_camera(config.camera, args.camera_source) if args.fake_hardware else open_camera(config.camera)
-        try:
-            snapshots(camera, config.camera, Path(args.snapshot))
-        finally:
-            camera.close()
+        world = load_world(args.world)
+    if args.check or args.snapshot:
+        _look_at_hardware(args, config, world)
         return
     options = SessionOptions.from_args(args)
     options.check_camera_images((config.camera.height, config.camera.width, 3))
     stop = _stop_on_signals()
-    hardware = hardware_factory(config)
+    if args.sitl:
+        from sim.sitl.bridge import SitlBridge
+
+        with open_session(options) as session, SitlBridge(session, options.keys, config, world, status_every_s=args.status_every) as node:
+            print(f"dqnbot bridge: {options.namespace} every {1000 * config.period_s:.0f} ms, SITL: a simulated robot under the bridge's drivers", file=sys.stderr, flush=True)
+            node.run(max_steps=args.max_steps, should_stop=stop.is_set)
+        return
+    if args.fake_hardware:
+        from robot_bridge.fake import open_fake_hardware
+
+        hardware = open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
+    else:
+        hardware = open_hardware(config)
     try:
         with open_session(options) as session, Bridge(session, options.keys, config, hardware, status_every_s=args.status_every) as bridge:
             print(f"dqnbot bridge: {options.namespace} every {1000 * config.period_s:.0f} ms", file=sys.stderr, flush=True)
             bridge.run(max_steps=args.max_steps, should_stop=stop.is_set)
     finally:
         hardware.close()
+
+
+def _look_at_hardware(args: argparse.Namespace, config, world) -> None:
+    """``bridge --check`` and ``--snapshot``: the hardware (real, fake or simulated) looked at, the motors still."""
+    from robot_bridge.bridge import check, open_hardware
+    from robot_bridge.drivers import open_camera
+    from robot_bridge.fake import fake_camera, open_fake_hardware
+    from robot_bridge.snapshot import snapshots
+
+    simulated = []
+    if args.fake_hardware:
+        def hardware_factory(config):
+            return open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
+    elif world is not None:
+        from sim.sitl import open_sitl
+
+        def hardware_factory(config):
+            simulated.append(open_sitl(config, world))
+            return simulated[-1].hardware
+    else:
+        hardware_factory = open_hardware
+    try:
+        if args.check:
+            if not check(config, hardware_factory):
+                raise UserError("hardware check failed")
+            return
+        if world is not None:  # the simulated camera needs its world: the whole robot
+            hardware = hardware_factory(config)
+            camera = hardware.camera
+        else:
+            hardware, camera = None, fake_camera(config.camera, args.camera_source) if args.fake_hardware else open_camera(config.camera)
+        try:
+            snapshots(camera, config.camera, Path(args.snapshot))
+        finally:
+            (hardware or camera).close()
+    finally:
+        for robot in simulated:
+            robot.close()
 
 
 def cmd_estop(args: argparse.Namespace) -> None:
@@ -922,6 +962,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "a fake camera and range sensors; the status line shows the duty cycles the motors would get")
     p.add_argument("--camera-source", metavar="VIDEO|FOLDER", help="with --fake-hardware: frames from a video file or a folder of images (default: a synthetic road)")
     p.add_argument("--fake-range", type=_distances, metavar="M[,M...]", help="with --fake-hardware: what every range sensor reads, metres; a list is played one per period (default 0.3)")
+    p.add_argument("--sitl", action="store_true", help="software in the loop: the bridge's own drivers drive a simulated robot in a world "
+                   "that runs in real time (motors on mock pins, the camera rendered at its capture size, VL53L0X on a simulated "
+                   "I2C bus); also publishes the ground truth (odom, progress) that 'dqnbot score' needs")
+    p.add_argument("--world", metavar="WORLD.toml", help="with --sitl: the world ([sim] tables, randomisation included) and the simulated "
+                   "robot's motors ([sitl]); default: the paper's figure-8 (docs/hardware.md)")
     add_session_arguments(p)
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many periods")
     p.add_argument("--status-every", type=non_negative, default=5.0, help="seconds between status lines (0: none)")

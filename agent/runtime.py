@@ -146,9 +146,11 @@ class Runtime(Node):
         self.announce("runtime")
 
     # --- parts ----------------------------------------------------------------------------
-    def publish(self, linear: float, angular: float) -> None:
+    def publish(self, linear: float, angular: float, frame_stamp_ns: int | None = None) -> None:
+        """cmd_vel, its header stamped with the capture stamp of the frame it was decided on
+        (so the robot can time capture to duty cycle), or with now for a stop."""
         meta = self.sequencer.next()
-        self.commands.put({"cmd_vel": protocol.Command(linear, angular, meta.stamp_ns)}, meta)
+        self.commands.put({"cmd_vel": protocol.Command(linear, angular, meta.stamp_ns if frame_stamp_ns is None else frame_stamp_ns)}, meta)
 
     def stop_robot(self) -> None:
         self.publish(0.0, 0.0)
@@ -158,7 +160,7 @@ class Runtime(Node):
         q_values = self.policy.think({"camera": frame.image})
         action = int(q_values.argmax())
         linear, angular = self.policy.table[action]
-        self.publish(float(linear), float(angular))
+        self.publish(float(linear), float(angular), frame.stamp_ns)
         published = time.perf_counter()
         latency_ms = 1000 * (published - arrived)
         self.stats.decisions += 1

@@ -1,20 +1,28 @@
 """``dqnbot bridge``: the real robot on the wire, exactly like the simulator.
 
 Every period T it reads the camera and the range sensors and publishes camera, scan and
-collision (a bumper, or any range under ``collision_distance_m``). Commands on ``cmd_vel``
+collision (a bumper, or any range under ``collision_distance_m``); a period without a camera
+frame publishes scan and collision alone, and a range sensor that fails reads NaN. Commands on ``cmd_vel``
 pass the safety gate (fresh, in order, no e-stop), become wheel speeds within the limits,
 and drive the motors as soon as they arrive, ramping each wheel at the acceleration limit
 (updated every RAMP_UPDATE_S until it reaches the commanded speed). The motors stop on the watchdog,
 on an e-stop, on exit, on signals and on any driver error.
+
+The status line gives the timing a robot lives by, p50/p99 in ms: the camera frame's age when
+it is published, when the runtime decided on it and when its duty cycle was set (from the
+capture stamp, which a runtime's cmd_vel carries back), and the sensing period's jitter.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import sys
 import time
 import warnings
 from dataclasses import dataclass
+
+import numpy as np
 
 from robot_bridge import protocol
 from robot_bridge.config import RobotConfig
@@ -23,6 +31,7 @@ from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
 from robot_bridge.node import Node, StatusLine, decode_estop, decode_incoming
 from robot_bridge.protocol import Keys
 from robot_bridge.safety import CommandGate
+from robot_bridge.timing import Latencies
 
 RAMP_UPDATE_S = 0.02  # while the wheels ramp towards a command, the motors are set this often
 
@@ -59,8 +68,9 @@ def describe(part: str, error: BaseException) -> str:
     return f"{text} ({hint})" if hint else text
 
 
-def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None) -> Hardware:
-    """The drivers ``robot.toml`` names; ``pin_factory`` and ``i2c_bus`` replace the real ones in tests."""
+def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None, video=None) -> Hardware:
+    """The drivers ``robot.toml`` names; ``pin_factory``, ``i2c_bus`` and ``video`` (a
+    ``cv2.VideoCapture``'s stand-in) replace the real lowest layers in tests and in SITL."""
     from gpiozero.exc import BadPinFactory
 
     from robot_bridge.drivers import GpioDriveTrain, HcSr04Array, NoRanges, Vl53l0xArray, open_camera
@@ -88,7 +98,7 @@ def open_hardware(config: RobotConfig, pin_factory=None, i2c_bus=None) -> Hardwa
             ranges = HcSr04Array(config.ranges, pin_factory)
         else:
             ranges = NoRanges(len(config.ranges.angles_deg))
-        camera = open_camera(config.camera)
+        camera = open_camera(config.camera, video)
         bumper = None
         if config.safety.bumper_pin is not None:
             from gpiozero import Button
@@ -107,7 +117,8 @@ class Bridge(Node):
         self.period_s = config.period_s
         self.gate = CommandGate(config.safety.watchdog_periods * config.period_s, config.safety.command_max_age_s)
         self.slew = SlewLimiter(config.drive)
-        self.sensors = self.publishers("camera", "scan", "collision")
+        self.camera = self.publishers("camera")  # on its own, so that a period without a frame still sends the rest
+        self.sensors = self.publishers("scan", "collision")
         self.subscribe("cmd_vel", "estop")
         self.sequencer = protocol.Sequencer()
         self.status = StatusLine("dqnbot bridge", status_every_s)
@@ -115,6 +126,12 @@ class Bridge(Node):
         self.duty = (0.0, 0.0)
         self.ramping = False
         self._last_drive = time.monotonic()
+        self.timing = Latencies(("publish", "decision", "duty", "jitter"))
+        self._published_stamps: collections.deque[int] = collections.deque(maxlen=8)  # capture stamps of recent frames
+        self._last_sense: float | None = None
+        self.camera_misses = 0
+        self.camera_error = ""
+        self.silent_ranges: list[int] = []
         self.announce("bridge")
 
     def handle(self, item) -> None:
@@ -128,10 +145,14 @@ class Bridge(Node):
         if decoded is None:
             return
         message, meta = decoded
-        if not self.gate.offer(message, meta):
+        accepted = self.gate.offer(message, meta)
+        if not accepted:
             self.counters.out_of_order = self.gate.freshness.out_of_order
             self.counters.stale = self.gate.freshness.stale
         self.drive()
+        if accepted and message.stamp_ns in self._published_stamps:  # decided on a frame of ours: how old it was at each stage
+            self.timing.add("decision", (meta.stamp_ns - message.stamp_ns) / 1e6)
+            self.timing.add("duty", (protocol.now_ns() - message.stamp_ns) / 1e6)
 
     def drive(self) -> None:
         now = time.monotonic()
@@ -150,15 +171,39 @@ class Bridge(Node):
         self._last_drive = now
 
     def sense(self) -> None:
+        started = time.monotonic()
+        if self._last_sense is not None:
+            self.timing.add("jitter", 1000 * abs(started - self._last_sense - self.period_s))
+        self._last_sense = started
         stamp = protocol.now_ns()
-        image = self.hardware.camera.read()
+        try:
+            image = self.hardware.camera.read()
+        except HardwareError as error:  # a camera that stalls or drops out: the runtime sees no frame and stops the robot
+            image, self.camera_error = None, str(error)
+            self.camera_misses += 1
         ranges = self.hardware.ranges.read()
+        self.silent_ranges = [int(i) for i in np.flatnonzero(np.isnan(ranges))]
         bumped = bool(self.hardware.bumper.is_pressed) if self.hardware.bumper is not None else False
         collided = bumped or bool((ranges <= self.config.safety.collision_distance_m).any())
         meta = self.sequencer.next(stamp)
+        if image is not None:
+            self.camera.put({"camera": protocol.CameraFrame(image, stamp)}, meta)
+            self._published_stamps.append(stamp)
+            self.timing.add("publish", (protocol.now_ns() - stamp) / 1e6)
         scan = protocol.Scan(ranges, self.config.ranges.min_m, self.config.ranges.max_m, stamp)
-        self.sensors.put({"camera": protocol.CameraFrame(image, stamp), "scan": scan, "collision": protocol.Flag(collided)}, meta)
+        self.sensors.put({"scan": scan, "collision": protocol.Flag(collided)}, meta)
         self.steps += 1
+
+    def status_text(self) -> str:
+        state = self.gate.output()
+        return (
+            f"{self.steps} steps | duty L {self.duty[0]:+.2f} R {self.duty[1]:+.2f}"
+            + (f" | STOPPED: {state.stopped_by}" if state.stopped_by else "")
+            + (f" | frame age ms p50/p99: {self.timing.text()}" if self.timing.summary() else "")
+            + (f" | range sensors not answering: {', '.join(map(str, self.silent_ranges))}" if self.silent_ranges else "")
+            + (f" | camera: {self.camera_misses} periods without a frame ({self.camera_error})" if self.camera_misses else "")
+            + f" | rejected {self.counters.rejected}, out of order {self.counters.out_of_order}, stale {self.counters.stale}"
+        )
 
     def run(self, max_steps: int | None = None, should_stop=lambda: False) -> None:
         next_tick = time.monotonic()
@@ -175,12 +220,7 @@ class Bridge(Node):
                 self.sense()
                 self.drive()  # the watchdog acts here when commands stop
                 if self.status.due():
-                    state = self.gate.output()
-                    self.status.print(
-                        f"{self.steps} steps | duty L {self.duty[0]:+.2f} R {self.duty[1]:+.2f}"
-                        + (f" | STOPPED: {state.stopped_by}" if state.stopped_by else "")
-                        + f" | rejected {self.counters.rejected}, out of order {self.counters.out_of_order}, stale {self.counters.stale}"
-                    )
+                    self.status.print(self.status_text())
                 next_tick += self.period_s
                 if time.monotonic() - next_tick > self.period_s:
                     next_tick = time.monotonic()
@@ -214,7 +254,7 @@ def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -
                     if name == "camera":
                         print(f"camera: {value.shape[1]}x{value.shape[0]} rgb8, mean {value.mean():.0f}", file=out)
                     else:
-                        text = ", ".join("inf" if not math.isfinite(v) else f"{100 * v:.1f}" for v in value)
+                        text = ", ".join("no answer" if math.isnan(v) else "inf" if math.isinf(v) else f"{100 * v:.1f}" for v in value)
                         print(f"ranges ({config.ranges.kind}) cm: {text}", file=out)
                     time.sleep(0.05)
             except Exception as error:

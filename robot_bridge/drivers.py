@@ -26,7 +26,7 @@ class Camera(Protocol):
 
 
 class RangeArray(Protocol):
-    def read(self) -> np.ndarray: ...  # (count,) float32 metres from the body's edge, inf if nothing
+    def read(self) -> np.ndarray: ...  # (count,) float32 metres from the body's edge, inf if nothing, NaN if the sensor failed
 
     def close(self) -> None: ...
 
@@ -54,12 +54,14 @@ def shrunk(frame: np.ndarray, config: CameraConfig) -> np.ndarray:
 
 
 class OpenCvCamera:
-    """A V4L2 device index, a video file or a stream URL, shrunk to the protocol size with INTER_AREA."""
+    """A V4L2 device index, a video file or a stream URL, shrunk to the protocol size with INTER_AREA.
 
-    def __init__(self, config: CameraConfig):
+    ``video`` replaces the ``cv2.VideoCapture`` it opens (anything with the same ``read``)."""
+
+    def __init__(self, config: CameraConfig, video=None):
         self.config = config
         source: int | str = int(config.source) if config.source.isdigit() else config.source
-        self.video = cv2.VideoCapture(source)
+        self.video = cv2.VideoCapture(source) if video is None else video
         if not self.video.isOpened():
             raise HardwareError(f"camera: cannot open {config.source!r}")
         self.live = isinstance(source, int)  # a device, whose driver keeps a few frames queued
@@ -110,7 +112,9 @@ class Picamera2Camera:
         self.camera.close()
 
 
-def open_camera(config: CameraConfig) -> Camera:
+def open_camera(config: CameraConfig, video=None) -> Camera:
+    if video is not None:
+        return OpenCvCamera(config, video)
     if config.source == "picamera2":
         try:
             return Picamera2Camera(config)
@@ -149,15 +153,19 @@ class HcSr04Array:
 
 
 class VL53L0X:
-    """One ST VL53L0X time-of-flight sensor: identification, address change, single-shot ranging.
+    """One ST VL53L0X time-of-flight sensor: identification, address change, back-to-back ranging.
 
     A deliberately small driver: it runs the sensor with its power-on tuning (no SPAD or
-    reference calibration), which ranges to about 1.2 m in the default mode.
+    reference calibration), which ranges to about 1.2 m in the default mode, one measurement
+    per timing budget (about 33 ms). It ranges continuously, so that reading the newest
+    measurement never waits for one (eight sensors read one shot after another would take
+    eight budgets, longer than a control period).
     """
 
     DEFAULT_ADDRESS = 0x29
     MODEL_ID, EXPECTED_MODEL = 0xC0, 0xEE
     SYSRANGE_START = 0x00
+    SINGLE_SHOT, BACK_TO_BACK = 0x01, 0x02
     SYSTEM_INTERRUPT_CLEAR = 0x0B
     RESULT_INTERRUPT_STATUS = 0x13
     RESULT_RANGE_MM = 0x1E  # RESULT_RANGE_STATUS + 10, big-endian 16 bits
@@ -166,8 +174,8 @@ class VL53L0X:
     STOP_VARIABLE = 0x91
     OUT_OF_RANGE_MM = 8190
 
-    def __init__(self, bus, address: int = DEFAULT_ADDRESS, timeout_s: float = 0.1):
-        self.bus, self.address, self.timeout_s = bus, address, timeout_s
+    def __init__(self, bus, address: int = DEFAULT_ADDRESS):
+        self.bus, self.address = bus, address
         model = self._read(self.MODEL_ID)
         if model != self.EXPECTED_MODEL:
             raise HardwareError(f"VL53L0X at 0x{address:02x}: model id 0x{model:02x}, expected 0x{self.EXPECTED_MODEL:02x}")
@@ -188,28 +196,39 @@ class VL53L0X:
         self._write(self.I2C_ADDRESS, address & 0x7F)
         self.address = address
 
-    def range_mm(self) -> int:
+    def start_ranging(self) -> None:
         for register, value in ((0x80, 0x01), (0xFF, 0x01), (0x00, 0x00), (self.STOP_VARIABLE, self.stop_variable), (0x00, 0x01), (0xFF, 0x00), (0x80, 0x00)):
             self._write(register, value)
-        self._write(self.SYSRANGE_START, 0x01)
-        deadline = time.monotonic() + self.timeout_s
-        while self._read(self.SYSRANGE_START) & 0x01 or not self._read(self.RESULT_INTERRUPT_STATUS) & 0x07:
-            if time.monotonic() > deadline:
-                raise HardwareError(f"VL53L0X at 0x{self.address:02x}: no measurement within {self.timeout_s} s")
-            time.sleep(0.001)
+        self._write(self.SYSRANGE_START, self.BACK_TO_BACK)
+
+    def stop_ranging(self) -> None:
+        self._write(self.SYSRANGE_START, self.SINGLE_SHOT)
+        for register, value in ((0xFF, 0x01), (0x00, 0x00), (self.STOP_VARIABLE, 0x00), (0x00, 0x01), (0xFF, 0x00)):
+            self._write(register, value)
+
+    def newest_mm(self) -> int | None:
+        """The measurement finished since the last call, or None if none has."""
+        if not self._read(self.RESULT_INTERRUPT_STATUS) & 0x07:
+            return None
         high, low = self.bus.read_i2c_block_data(self.address, self.RESULT_RANGE_MM, 2)
         self._write(self.SYSTEM_INTERRUPT_CLEAR, 0x01)
         return (high << 8) | low
 
 
 class Vl53l0xArray:
-    """Several VL53L0X on one bus: all held in reset by their XSHUT pins, then woken one by one
-    and each moved to its own address."""
+    """Several VL53L0X on one bus: all held in reset by their XSHUT pins, then woken one by one,
+    each moved to its own address, and all set ranging.
 
-    def __init__(self, config: RangeSensorsConfig, bus=None, pin_factory=None):
+    ``read`` takes each sensor's newest measurement. A sensor that does not answer on the bus,
+    or has measured nothing for ``STALE_S``, reads NaN (REP 117: an invalid measurement) and
+    the others carry on; ``silent`` lists such sensors, and it clears when they answer again."""
+
+    STALE_S = 0.25  # several timing budgets: a sensor this long without a measurement is not ranging
+
+    def __init__(self, config: RangeSensorsConfig, bus=None, pin_factory=None, clock=time.monotonic):
         from gpiozero import DigitalOutputDevice
 
-        self.config = config
+        self.config, self.clock = config, clock
         if bus is None:
             from smbus2 import SMBus
 
@@ -226,18 +245,51 @@ class Vl53l0xArray:
             time.sleep(0.002)
             try:
                 sensor = VL53L0X(bus)
+                sensor.set_address(config.first_address + i)
             except OSError as error:
                 raise HardwareError(f"range sensor {i} (XSHUT GPIO {config.xshut_pins[i]}): no VL53L0X answers at 0x29 ({error})") from None
-            sensor.set_address(config.first_address + i)
             self.sensors.append(sensor)
+        for i, sensor in enumerate(self.sensors):
+            try:
+                sensor.start_ranging()
+            except OSError as error:
+                raise HardwareError(f"range sensor {i} at 0x{sensor.address:02x}: does not start ranging ({error})") from None
+        self.newest = np.full(len(self.sensors), np.nan, np.float32)  # mm
+        self.measured_at = np.full(len(self.sensors), -np.inf)
+        self.silent: list[int] = []
+        deadline = clock() + self.STALE_S
+        while np.isnan(self.newest).any() and clock() < deadline:  # the first measurements, so the first scan is whole
+            time.sleep(0.005)
+            self._poll()
+
+    def _poll(self) -> None:
+        now = self.clock()
+        self.silent = []
+        for i, sensor in enumerate(self.sensors):
+            try:
+                mm = sensor.newest_mm()
+            except OSError:
+                self.silent.append(i)
+                continue
+            if mm is not None:
+                self.newest[i], self.measured_at[i] = mm, now
+            elif now - self.measured_at[i] > self.STALE_S:
+                self.silent.append(i)
 
     def read(self) -> np.ndarray:
-        mm = np.array([sensor.range_mm() for sensor in self.sensors], dtype=np.float32)
+        self._poll()
+        mm = self.newest.copy()
+        mm[self.silent] = np.nan
         metres = mm / 1000.0  # the sensors sit on the body's edge, where ranges are measured from
         metres[(mm >= VL53L0X.OUT_OF_RANGE_MM) | (metres > self.config.max_m)] = np.inf
-        return np.maximum(metres, self.config.min_m)
+        return np.maximum(metres, self.config.min_m)  # NaN stays NaN
 
     def close(self) -> None:
+        for sensor in self.sensors:
+            try:
+                sensor.stop_ranging()
+            except OSError:  # a sensor that stopped answering: its XSHUT powers it down anyway
+                pass
         for pin in self.xshut:
             pin.off()
             pin.close()

@@ -171,7 +171,7 @@ class CameraFrame:
 
 @dataclass
 class Scan:
-    ranges_m: np.ndarray  # (count,) float32; +inf where nothing is in range
+    ranges_m: np.ndarray  # (count,) float32; +inf where nothing is in range, NaN where the sensor failed (REP 117)
     range_min: float = 0.01
     range_max: float = 0.70
     stamp_ns: int = 0
@@ -295,8 +295,8 @@ def from_ros(ros, msgtype: str) -> object:
         return CameraFrame(np.asarray(ros.data, dtype=np.uint8).reshape(ros.height, ros.width, 3), _ns(ros.header), ros.header.frame_id)
     if msgtype == LASER_SCAN:
         ranges = np.asarray(ros.ranges, dtype=np.float32)
-        if len(ranges) == 0 or np.isnan(ranges).any() or (ranges < 0).any():
-            raise ProtocolError("scan with no ranges, NaN or negative ranges")
+        if len(ranges) == 0 or (ranges < 0).any():  # NaN is allowed: an invalid measurement (REP 117)
+            raise ProtocolError("scan with no ranges or negative ranges")
         return Scan(ranges, float(ros.range_min), float(ros.range_max), _ns(ros.header), ros.header.frame_id)
     if msgtype == BOOL:
         return Flag(bool(ros.data))

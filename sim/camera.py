@@ -205,17 +205,24 @@ class CameraRig:
         views = self._views(poses, np.arange(len(poses)) if robots is None else np.asarray(robots))
         return views[0] if len(views) == 1 else np.concatenate(views, axis=2)
 
+    def captures(self, poses: np.ndarray, robots: np.ndarray | None = None) -> list[np.ndarray]:
+        """Per camera, (N, capture H, capture W, 3) uint8 RGB of robots ``robots`` (0..N-1 by
+        default) at poses (N, 3), as the camera's sensor delivers it, before any shrink."""
+        robots = np.arange(len(poses)) if robots is None else np.asarray(robots)
+        images = []
+        for view in self._views(poses, robots):
+            if self.palettes is None:
+                images.append(np.take(self.palette, view, axis=0))
+            else:  # each robot's classes index its own palette (in the narrowest integers that hold the index: numpy takes them fastest)
+                offsets = (robots * NUM_CLASSES).astype(np.min_scalar_type(self.num_robots * NUM_CLASSES - 1))
+                images.append(np.take(self.palettes.reshape(-1, 3), view + offsets[:, None, None], axis=0))
+        return images
+
     def render(self, poses: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """(N, H, W, 3) uint8 RGB of robots ``robots`` (0..N-1 by default) at poses (N, 3), each
         camera's capture shrunk to its observation size as the robot bridge shrinks real frames."""
-        robots = np.arange(len(poses)) if robots is None else np.asarray(robots)
         images = []
-        for camera, view in zip(self.cameras, self._views(poses, robots)):
-            if self.palettes is None:
-                rgb = np.take(self.palette, view, axis=0)
-            else:  # each robot's classes index its own palette (in the narrowest integers that hold the index: numpy takes them fastest)
-                offsets = (robots * NUM_CLASSES).astype(np.min_scalar_type(self.num_robots * NUM_CLASSES - 1))
-                rgb = np.take(self.palettes.reshape(-1, 3), view + offsets[:, None, None], axis=0)
+        for camera, rgb in zip(self.cameras, self.captures(poses, robots)):
             size = (camera.config.width, camera.config.height)
             if camera.config.capture_size != size:
                 rgb = np.stack([cv2.resize(one, size, interpolation=cv2.INTER_AREA) for one in rgb])

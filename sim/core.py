@@ -293,6 +293,18 @@ class Simulation:
         reward, paper = rewards(cfg.reward, far, backward, collided, delta)
         return StepResult(collided, far, reward, delta, paper, backward)
 
+    def roll(self, left: np.ndarray, right: np.ndarray, duration: float) -> tuple[np.ndarray, np.ndarray]:
+        """Move every robot for ``duration`` seconds with its wheels rolling at ``left`` and
+        ``right`` m/s, as its own motors turn them (SITL): no limits, ramps or delays of a
+        control period. Which robots touched a wall (they stay there, stopped), and the metres
+        each gained along the centre line. Ranges are not read: a caller with sensors of its
+        own reads them from ``poses()``."""
+        v, w = wheels_to_twist(np.asarray(left, np.float64), np.asarray(right, np.float64), self.config.drive)
+        shape = (self.physics.substeps, self.num_robots)
+        collided = self.physics.drive(np.broadcast_to(v, shape), np.broadcast_to(w, shape), duration)
+        self._poses = self.physics.poses()
+        return collided, self.advance_progress(self._poses)
+
     def _late_wheels(self, left: np.ndarray, right: np.ndarray, dt: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
         """The wheel speeds over the period's substeps, (substeps, N) each, when commands arrive
         late: robot i's wheels head for the last period's targets during its first

@@ -16,10 +16,11 @@ from sim.track import Track
 
 
 class RangeSensors:
-    def __init__(self, config: RangeConfig, robot: RobotConfig, track: Track, step_m: float = 0.01):
+    def __init__(self, config: RangeConfig, robot: RobotConfig, track: Track, step_m: float = 0.01, angles_rad: np.ndarray | None = None):
+        """``count`` sensors every 360/count degrees from forward, counter-clockwise, unless ``angles_rad`` places them."""
         self.config = config
         self.track = track
-        self.angles = np.arange(config.count) * (2 * math.pi / config.count)
+        self.angles = np.arange(config.count) * (2 * math.pi / config.count) if angles_rad is None else np.asarray(angles_rad, np.float64)
         self.t = np.arange(0.0, config.max_m + step_m, step_m)
         self.step_m = step_m
         reach = robot.body_radius_m + self.t

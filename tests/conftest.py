@@ -81,3 +81,24 @@ def kill_at():
             return True
 
     return KillAt
+
+
+def commander(endpoint):
+    """A session connected to ``endpoint`` and ``send(topic, message, stamp=None)`` for cmd_vel
+    and estop, each sample with the next sequence number of one publisher."""
+    import zenoh
+
+    from robot_bridge import protocol
+    from robot_bridge.session import SessionOptions, open_session
+
+    session = open_session(SessionOptions(connect=(endpoint,)))
+    publishers = {
+        "cmd_vel": session.declare_publisher(protocol.Keys().cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED))),
+        "estop": session.declare_publisher(protocol.Keys().estop, encoding=zenoh.Encoding(protocol.encoding_for(protocol.BOOL))),
+    }
+    sequencer = protocol.Sequencer()
+
+    def send(topic, message, stamp=None):
+        publishers[topic].put(protocol.encode(message)[0], attachment=sequencer.next(stamp).attachment())
+
+    return session, send

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from gpiozero.pins.mock import MockFactory, MockPWMPin, MockTriggerPin
 
-from conftest import dqnbot_process, stop_process, wait_until
-from fakes import FakeSMBus, FakeVL53L0X
+from conftest import commander, dqnbot_process, stop_process, wait_until
 from robot_bridge import protocol
 from robot_bridge.actions import MotionConfig
 from robot_bridge.bridge import Bridge, check, open_hardware
@@ -20,6 +19,7 @@ from robot_bridge.fake import LoopingVideoCamera
 from robot_bridge.kinematics import SlewLimiter, duties, twist_to_wheels
 from robot_bridge.session import SessionOptions, open_session
 from robot_bridge.tomlconfig import ConfigError, from_dict
+from sim.sitl.i2c import SimulatedI2CBus, SimulatedVL53L0X
 
 ACTIONS = MotionConfig().table()
 
@@ -114,8 +114,8 @@ def test_hcsr04_closes_without_a_traceback_from_gpiozeros_threads(monkeypatch):
 
 def _vl53l0x(factory, distances_mm):
     config = RangeSensorsConfig()
-    devices = [FakeVL53L0X(factory.pin(pin), mm) for pin, mm in zip(config.xshut_pins, distances_mm)]
-    return config, FakeSMBus(devices), devices
+    devices = [SimulatedVL53L0X(factory.pin(pin), mm, ranging_time_s=0.005) for pin, mm in zip(config.xshut_pins, distances_mm)]
+    return config, SimulatedI2CBus(devices), devices
 
 
 def test_vl53l0x_sensors_get_their_own_addresses_and_read_their_distances():
@@ -124,6 +124,33 @@ def test_vl53l0x_sensors_get_their_own_addresses_and_read_their_distances():
     sensors = Vl53l0xArray(config, bus=bus, pin_factory=factory)
     assert [d.address for d in devices] == [0x30 + i for i in range(8)]
     assert sensors.read().tolist() == pytest.approx([0.15, 0.30, math.inf, 0.05, 0.70, math.inf, 0.01, 0.01])
+    sensors.close()
+
+
+def test_vl53l0x_ranging_goes_on_while_the_bridge_reads_the_newest_measurement():
+    factory = MockFactory()
+    distance = [200]
+    config, bus, devices = _vl53l0x(factory, [lambda: distance[0]] * 8)
+    sensors = Vl53l0xArray(config, bus=bus, pin_factory=factory)
+    assert sensors.read().tolist() == pytest.approx([0.20] * 8)
+    distance[0] = 350
+    time.sleep(0.02)
+    assert sensors.read().tolist() == pytest.approx([0.35] * 8)
+    sensors.close()
+    assert all(d.mode == 0 for d in devices)  # ranging stopped
+
+
+def test_a_vl53l0x_that_stops_answering_reads_nan_and_the_others_carry_on():
+    factory = MockFactory()
+    config, bus, devices = _vl53l0x(factory, [250] * 8)
+    sensors = Vl53l0xArray(config, bus=bus, pin_factory=factory)
+    devices[3].answering = False  # a loose wire: the device no longer acknowledges
+    readings = sensors.read()
+    assert np.isnan(readings[3]) and sensors.silent == [3]
+    assert np.delete(readings, 3).tolist() == pytest.approx([0.25] * 7)
+    devices[3].answering = True
+    time.sleep(0.01)
+    assert sensors.read().tolist() == pytest.approx([0.25] * 8) and sensors.silent == []
     sensors.close()
 
 
@@ -246,25 +273,9 @@ def bridge(endpoint, video):
     hardware.close()
 
 
-def _commander(endpoint):
-    import zenoh
-
-    session = open_session(SessionOptions(connect=(endpoint,)))
-    publishers = {
-        "cmd_vel": session.declare_publisher(protocol.Keys().cmd_vel, encoding=zenoh.Encoding(protocol.encoding_for(protocol.TWIST_STAMPED))),
-        "estop": session.declare_publisher(protocol.Keys().estop, encoding=zenoh.Encoding(protocol.encoding_for(protocol.BOOL))),
-    }
-    sequencer = protocol.Sequencer()
-
-    def send(topic, message, stamp=None):
-        publishers[topic].put(protocol.encode(message)[0], attachment=sequencer.next(stamp).attachment())
-
-    return session, send
-
-
 def test_bridge_publishes_sensors_and_obeys_fresh_commands_only(endpoint, bridge):
     node, pins, _ = bridge
-    session, send = _commander(endpoint)
+    session, send = commander(endpoint)
     received = []
     session.declare_subscriber(protocol.Keys().scan, lambda s: received.append(s.payload.to_bytes()))
     try:
@@ -298,7 +309,7 @@ def test_a_command_ramps_each_wheel_at_the_acceleration_limit_from_its_arrival(e
     from robot_bridge.bridge import RAMP_UPDATE_S
 
     node, pins, _ = bridge
-    session, send = _commander(endpoint)
+    session, send = commander(endpoint)
     drive = node.config.drive
     try:
         pins[0].clear_states()
@@ -315,7 +326,7 @@ def test_a_command_ramps_each_wheel_at_the_acceleration_limit_from_its_arrival(e
 
 def test_motors_stop_on_exit(endpoint, bridge):
     node, pins, stop = bridge
-    session, send = _commander(endpoint)
+    session, send = commander(endpoint)
     send("cmd_vel", protocol.Command(*ACTIONS[3]))
     assert wait_until(lambda: pins[1].state > 0.3)  # backward: left backward pin
     stop.set()

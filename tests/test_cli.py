@@ -36,6 +36,19 @@ def test_bad_values_are_refused_by_name(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["bridge", "--world", "w.toml"], "--world goes with --sitl"),
+        (["bridge", "--sitl", "--fake-hardware"], "--fake-hardware and --sitl are two different robots"),
+    ],
+)
+def test_bridge_flags_that_do_not_go_together_are_one_error_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
 def test_files_that_are_not_checkpoints_are_refused_in_one_line(tmp_path, capsys):
     text = tmp_path / "notes.pt"
     text.write_text("root:x:0:0:root:/root:/bin/bash\n")

@@ -7,10 +7,10 @@ import time
 import pytest
 import zenoh
 
-from conftest import wait_until
+from conftest import commander, wait_until
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
-from test_bridge import ACTIONS, _commander, bridge, video  # noqa: F401  (fixtures)
+from test_bridge import ACTIONS, bridge, video  # noqa: F401  (fixtures)
 from test_zenoh import node_in_thread  # noqa: F401  (fixture)
 
 CDR_TRUE = protocol.encode(protocol.Flag(True))[0]
@@ -41,7 +41,7 @@ def test_the_stop_tells_a_stop_from_anything_else():
 ])  # fmt: skip
 def test_a_plain_put_of_true_stops_the_bridge_and_only_a_proper_release_frees_it(endpoint, bridge, payload, encoding):  # noqa: F811
     node, pins, _ = bridge
-    session, send = _commander(endpoint)
+    session, send = commander(endpoint)
     try:
         send("cmd_vel", protocol.Command(*ACTIONS[0]))
         assert wait_until(lambda: pins[0].state > 0.3)

@@ -9,11 +9,11 @@ import time
 import numpy as np
 import zenoh
 
-from conftest import wait_until
+from conftest import commander, wait_until
 from fuzz import KINDS, samples
 from robot_bridge import protocol
 from robot_bridge.session import SessionOptions, open_session
-from test_bridge import ACTIONS, _commander, bridge, video  # noqa: F401  (fixtures)
+from test_bridge import ACTIONS, bridge, video  # noqa: F401  (fixtures)
 from test_runtime import MODEL, FakeRobot
 from test_zenoh import _connect_env, _reset_when_up, node_in_thread  # noqa: F401  (fixture)
 
@@ -74,7 +74,7 @@ def test_the_bridge_survives_fuzzing_and_still_obeys_a_good_command(endpoint, br
     _record("bridge", node.counters, {"cmd_vel": PER_KEY, "estop": PER_KEY})
     assert max(abs(d) for d in node.duty) <= 1.0
     assert not node.gate.estopped
-    session, send = _commander(endpoint)
+    session, send = commander(endpoint)
     try:
         send("cmd_vel", protocol.Command(*ACTIONS[3]))  # its sequence starts over; the stamp is fresh
         node.gate.freshness.restart()
