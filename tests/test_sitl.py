@@ -58,17 +58,23 @@ def _seconds_until(condition, timeout: float) -> float:
     return time.monotonic() - started
 
 
-def test_the_robust_model_drives_the_sitl_robot_along_the_road(endpoint, sitl):
+def test_the_robust_model_drives_the_sitl_robot_along_the_road(endpoint, sitl, tmp_path):
     from agent.wire_score import WireScorer
+    from robot_bridge.recording import read_messages
     from sim.track import build_track
 
     node = sitl()
     runtime = _runtime(endpoint)
+    recorder = dqnbot_process("record", "--connect", endpoint, "-o", str(tmp_path / "sitl.mcap"), "--duration", "5")
     try:
         with open_session(SessionOptions(connect=(endpoint,))) as session, WireScorer(session, protocol.Keys(), track_length=build_track(SitlWorld().sim.track).length) as scorer:
             metrics = scorer.run(100, timeout_s=20).metrics  # 20 s of real time
     finally:
         stop_process(runtime)
+        output, _ = recorder.communicate(timeout=20)
+    messages, _ = read_messages(tmp_path / "sitl.mcap")
+    topics = {channel.topic for _, channel, _ in messages}
+    assert {"/dqnbot/camera/image_raw", "/dqnbot/scan", "/dqnbot/cmd_vel", "/dqnbot/odom", "/dqnbot/sim/progress"} <= topics, (topics, output)
     assert metrics.collisions == 0 and node.robot.collisions == 0
     assert metrics.far_fraction >= 0.9
     assert metrics.progress_m > 3.0, metrics  # along the centre line: 0.25 m/s at most straight ahead
