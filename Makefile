@@ -4,16 +4,24 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
+DEMO_STAMP := $(VENV)/.installed-train
 
 .PHONY: demo test test-fast bench pi-check clean
 
+# The demo needs the simulator and the learner (the train extra); the tests need everything (dev).
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip uv
 	$(BIN)/uv pip install --python $(BIN)/python --quiet --compile-bytecode -e ".[dev]"
+	touch $@ $(DEMO_STAMP)
+
+$(DEMO_STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip uv
+	$(BIN)/uv pip install --python $(BIN)/python --quiet --compile-bytecode -e ".[train]"
 	touch $@
 
-demo: $(STAMP)
+demo: $(DEMO_STAMP)
 	$(BIN)/python -m agent.demo
 
 test: $(STAMP)
@@ -32,6 +40,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/cpu_wakeup.py
 	$(BIN)/python bench/inbox_handover.py
 	$(BIN)/python bench/engines.py
+	$(BIN)/python bench/sitl.py
 
 # The robot's install on arm64 Debian bookworm under qemu (root; builds its root once, then reuses it).
 pi-check: $(STAMP)

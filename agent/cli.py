@@ -350,13 +350,20 @@ def cmd_sim(args: argparse.Namespace) -> None:
         node.run(max_steps=args.max_steps, should_stop=stop.is_set)
 
 
+INTERRUPTED = []  # the SIGINT that stopped a command cleanly: it still exits 130, as an interrupted command does
+
+
 def _stop_on_signals():
-    """An event set by the first SIGINT or SIGTERM, for a clean stop; a second one acts at once."""
+    """An event set by the first SIGINT or SIGTERM, for a clean stop; a second one acts at once.
+    A command stopped by Ctrl-C (SIGINT) exits 130 once it has stopped; by SIGTERM (a service
+    manager's stop), 0."""
     import threading
 
     stop = threading.Event()
 
-    def on_signal(*_) -> None:
+    def on_signal(signum, _frame) -> None:
+        if signum == signal.SIGINT:
+            INTERRUPTED.append(signum)
         stop.set()
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -417,7 +424,7 @@ def cmd_export(args: argparse.Namespace) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> None:
-    from agent.runtime import OnnxPolicy, Runtime, latency_text
+    from agent.runtime import NoFrames, OnnxPolicy, Runtime, latency_text
     from robot_bridge.session import SessionOptions, open_session
 
     policy = OnnxPolicy(args.model, threads=args.threads)
@@ -425,7 +432,12 @@ def cmd_run(args: argparse.Namespace) -> None:
     stop = _stop_on_signals()
     with open_session(options) as session, Runtime(session, options.keys, policy, status_every_s=args.status_every) as runtime:
         print(f"dqnbot run: {args.model} driving {options.namespace} every {1000 * policy.spec.period_s:.0f} ms", file=sys.stderr, flush=True)
-        stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set)
+        try:
+            stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set, first_frame_timeout_s=args.timeout)
+        except NoFrames as error:
+            where = ", ".join(options.listen + options.connect) or "the default endpoints"
+            raise UserError(f"{error} (on {where}, namespace {options.namespace}): is the robot's bridge or simulator running, "
+                            "and are --connect and --namespace the robot's?") from None  # fmt: skip
     over = f" over the last {len(stats.latencies_ms):,}" if len(stats.latencies_ms) < stats.decisions else ""
     print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}{over}, robot stopped")
 
@@ -700,11 +712,22 @@ def _ray_options(args: argparse.Namespace) -> dict | None:
             "max_failures": args.max_failures}  # fmt: skip
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dqnbot")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dqnbot",
-        description="Train a DQN to drive a two-wheeled robot from its camera, in simulation, and run it on a real robot.",
+        description="Train a DQN to drive a two-wheeled robot from its camera, in simulation, and run it on a real robot. "
+        "Exit codes: 0 done, 1 a system error (a file, the disk), 2 a mistake in the command or its input, 130 interrupted (Ctrl-C).",
     )
+    parser.add_argument("--version", action="version", version=f"dqnbot {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def command(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
@@ -860,8 +883,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Drive each model (an .onnx file or a run folder) through a named suite of conditions, each "
         "scored by the evaluation of 'dqnbot eval' on the paper's figure-8 with a few things changed, or on the world "
         "of --config (the simulator matched to your robot) with the same things changed. A model drives "
-        "under a condition when it goes at least 50 m along the road with at least 90 % of steps far from the walls "
-        "and at most 2 collisions per 1,000 steps. Prints a table; --json and --chart write the results "
+        "under a condition when it goes at least 50 m along the road in 3,000 steps (in proportion for other --steps) with at "
+        "least 90 % of steps far from the walls and at most 2 collisions per 1,000 steps. Prints a table; --json and --chart write the results "
         "(docs/sim-to-real.md lists the suite).",
     )
     sim_options(p)
@@ -904,6 +927,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_session_arguments(p)
     p.add_argument("--threads", type=at_least(1), default=1, help="onnxruntime threads (default 1; 2 decides about 0.1 ms sooner where a core is free)")
     p.add_argument("--max-steps", type=at_least(1), default=None, help="exit after this many decisions")
+    p.add_argument("--timeout", type=positive, default=30.0, help="give up when no camera frame has come this many seconds after the start "
+                   "(default 30); once frames have come, a robot whose frames stop is stopped until they return")
     p.add_argument("--status-every", type=non_negative, default=1.0, help="seconds between status lines (0: none)")
     p.set_defaults(func=cmd_run)
 
@@ -1044,7 +1069,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"dqnbot {args.command}: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return 130 if INTERRUPTED else 0
 
 
 if __name__ == "__main__":

@@ -19,12 +19,13 @@ BAR = {"progress_m": 50.0, "far_fraction": 0.90, "collisions_per_1000": 2.0}
 BAR_STEPS = 5000  # the paper's evaluation, over which the bar's 50 m are driven
 
 
-def drives(evaluation) -> bool:
+def drives(evaluation, progress_m: float = BAR["progress_m"]) -> bool:
     """Whether an evaluation (its EvalMetrics, or its row of evals.csv) meets the driving bar:
-    at least 50 m along the road, at least 90 % far steps, at most 2 collisions per 1,000 steps."""
+    at least ``progress_m`` (50 m) along the road, at least 90 % far steps, at most 2 collisions
+    per 1,000 steps."""
     value = evaluation.__getitem__ if isinstance(evaluation, Mapping) else evaluation.__getattribute__
     return (
-        float(value("progress_m")) >= BAR["progress_m"]
+        float(value("progress_m")) >= progress_m
         and float(value("far_fraction")) >= BAR["far_fraction"]
         and float(value("collisions_per_1000")) <= BAR["collisions_per_1000"]
     )

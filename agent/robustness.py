@@ -205,7 +205,14 @@ def score(target: str, condition: Condition, steps: int = STEPS, seed: int = 0, 
     env = RoadEnv(condition.sim_config(world))
     env.sim.fixed_conditions = condition.conditions()
     metrics = evaluate(env, load_policy(target), steps, seed=seed)
-    return {"model": str(target), "condition": condition.name, "group": condition.group, "drives": drives(metrics), **metrics.as_dict()}
+    bar_m = bar_progress_m(steps)
+    return {"model": str(target), "condition": condition.name, "group": condition.group, "drives": drives(metrics, bar_m), "bar_progress_m": bar_m,
+            **metrics.as_dict()}  # fmt: skip
+
+
+def bar_progress_m(steps: int) -> float:
+    """The bar's metres for ``steps`` steps: 50 m in the suite's STEPS, in proportion for other lengths."""
+    return BAR["progress_m"] * steps / STEPS
 
 
 def run_suite(targets: list[str], suite: tuple[Condition, ...], steps: int = STEPS, seed: int = 0, workers: int = 1, progress=None,
@@ -280,7 +287,7 @@ def summary(rows: list[dict]) -> dict:
 
 
 def chart(rows: list[dict], path: str | Path) -> None:
-    """A PNG: metres along the road per condition, one bar per model, the bar's 50 m marked."""
+    """A PNG: metres along the road per condition, one bar per model, the bar's metres marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -299,7 +306,7 @@ def chart(rows: list[dict], path: str | Path) -> None:
         for bar, colour in zip(bars, colours):
             if colour:
                 bar.set_hatch("//")
-    ax.axvline(BAR["progress_m"], color="black", linewidth=0.8, linestyle="--")
+    ax.axvline(rows[0]["bar_progress_m"], color="black", linewidth=0.8, linestyle="--")
     ax.set_yticks(y + height * (len(models) - 1) / 2, conditions, fontsize=8)
     ax.invert_yaxis()
     ax.set_xlabel(f"metres along the road in {rows[0]['steps']} steps (hatched: fails the bar)")
@@ -313,7 +320,7 @@ def write_json(rows: list[dict], path: str | Path, world=None) -> None:
     """The rows, their summary and the bar; with ``world``, the [sim] settings the conditions changed."""
     from robot_bridge.tomlconfig import to_dict
 
-    result = {"bar": BAR, "rows": rows, "summary": summary(rows)}
+    result = {"bar": {**BAR, "progress_m": rows[0]["bar_progress_m"]}, "rows": rows, "summary": summary(rows)}
     if world is not None:
         result["world"] = to_dict(world)
     Path(path).write_text(json.dumps(result, indent=1))

@@ -22,6 +22,7 @@ import numpy as np
 
 from agent.preprocess import ObservationConfig, RobotFrames
 from robot_bridge import protocol
+from robot_bridge.errors import UserError
 from robot_bridge.modelspec import ModelError, ModelSpec
 from robot_bridge.node import Node, StatusLine, decode_incoming
 from robot_bridge.protocol import Keys
@@ -111,6 +112,10 @@ LATENCY_HISTORY = 100_000  # decisions whose latencies are kept: 5.5 hours at 5 
 
 def _recent() -> deque:
     return deque(maxlen=LATENCY_HISTORY)
+
+
+class NoFrames(UserError):
+    """No camera frame came at all: nothing to drive."""
 
 
 @dataclass
@@ -208,8 +213,10 @@ class Runtime(Node):
             )
             self._window.clear()
 
-    def run(self, max_steps: int | None = None, should_stop=lambda: False) -> RuntimeStats:
-        next_tick = time.monotonic() + self.period_s
+    def run(self, max_steps: int | None = None, should_stop=lambda: False, first_frame_timeout_s: float | None = None) -> RuntimeStats:
+        """Decide on each camera frame until stopped; raises NoFrames if none has come ``first_frame_timeout_s`` after the start."""
+        started = time.monotonic()
+        next_tick = started + self.period_s
         try:
             while not should_stop() and (max_steps is None or self.stats.decisions < max_steps):
                 item = self.inbox.get(timeout=next_tick - time.monotonic())
@@ -217,6 +224,8 @@ class Runtime(Node):
                     self.handle(item)
                 now = time.monotonic()
                 if now >= next_tick:
+                    if first_frame_timeout_s is not None and not np.isfinite(self.last_frame_at) and now - started > first_frame_timeout_s:
+                        raise NoFrames(f"no camera frame in {first_frame_timeout_s:g} s")
                     self.supervise(now)
                     late = now - next_tick
                     if late > self.period_s:

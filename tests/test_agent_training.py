@@ -125,7 +125,7 @@ def test_ctrl_c_stops_training_with_a_checkpoint_of_that_step(tmp_path):
         time.sleep(0.1)
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=60)
-    assert process.returncode == 0, stderr
+    assert process.returncode == 130, stderr  # interrupted, after a clean stop
     saved = checkpoint.load(run / "checkpoint.pt")["step"]
     assert 0 < saved < 100000
     assert f"checkpoint saved at step {saved}: dqnbot train --resume --out {run} continues it" in stderr

@@ -109,6 +109,9 @@ def test_the_command_runs_a_tiny_suite_and_writes_json_and_a_chart(tmp_path, cap
     assert [row["condition"] for row in result["rows"]] == [c.name for c in robustness.TINY]
     assert all(row["steps"] == 300 and np.isfinite(row["progress_m"]) for row in result["rows"])
     assert result["summary"][str(MODEL)]["conditions"] == 3
+    assert result["bar"]["progress_m"] == 5.0  # 50 m in 3,000 steps: 5 m in 300
+    plain = result["rows"][0]
+    assert plain["progress_m"] >= 5.0 and plain["far_fraction"] >= 0.9 and plain["drives"]  # a short suite can pass
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # one worker gives the same numbers as two
     single = robustness.run_suite([str(MODEL)], robustness.TINY[:1], steps=300)

@@ -238,7 +238,7 @@ def test_sigterm_and_sigint_publish_a_stop_and_exit_cleanly(endpoint):
             assert wait_until(lambda: (robot.publish() or True) and len(robot.commands) > 3, timeout=30, every=0.1)
             process.send_signal(sig)
             process.wait(20)
-            assert process.returncode == 0, process.stdout.read()
+            assert process.returncode == (130 if sig == signal.SIGINT else 0), process.stdout.read()  # Ctrl-C: interrupted, as every command
             assert wait_until(lambda: robot.commands[-1].linear == 0.0 and robot.commands[-1].angular == 0.0, timeout=5)
         finally:
             process.kill()
