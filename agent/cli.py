@@ -781,7 +781,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit", metavar="LIST", help="the camera values to fit, comma-separated, of height, forward, pitch, yaw, roll "
                    "and hfov (an uncalibrated lens's field of view); default height,pitch,yaw,roll and, for a lens without a calibration, "
                    "hfov; none: the colours alone")  # fmt: skip
-    p.add_argument("--out", "-o", default="fitted.toml", help="config to write (default fitted.toml)")
+    p.add_argument("--out", "-o", default="world.toml", help="the world file to write: the --config world with the fit on top (default world.toml; it may be the --config file itself)")
     p.set_defaults(func=cmd_fit_world)
 
     p = command(

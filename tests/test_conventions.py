@@ -42,3 +42,31 @@ def test_make_demo_installs_the_train_extra_not_the_dev_one():
     recipe = subprocess.run(["make", "-n", "-B", "demo"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     installs = [line for line in recipe.splitlines() if "pip install" in line and "-e" in line]
     assert installs and all('".[train]"' in line for line in installs), recipe
+
+
+def test_the_example_robot_toml_has_every_field_at_its_default():
+    from robot_bridge.config import RobotConfig
+    from robot_bridge.tomlconfig import from_dict, read_toml, to_dict
+
+    example = read_toml(Path(ROOT, "docs", "examples", "robot.toml"))
+    assert from_dict(RobotConfig, example) == RobotConfig()
+
+    def keys(table, prefix=""):
+        return {f"{prefix}{k}" for k, v in table.items() if not isinstance(v, dict)} | {
+            key for k, v in table.items() if isinstance(v, dict) for key in keys(v, f"{prefix}{k}.")}
+
+    assert keys(example) == keys(to_dict(RobotConfig()))  # bumper_pin, unset by default, is the one commented out
+
+
+def test_the_docs_call_the_robots_file_robot_toml_and_the_worlds_world_toml():
+    """robot.toml goes to the bridge's --config and to --robot; a world (a [sim] table) is world.toml."""
+    wrong = []
+    for doc in DOCS:
+        for line in doc.read_text().splitlines():
+            for config in re.findall(r"--config (\S+\.toml)", line):
+                robots_file = Path(config).name == "robot.toml"
+                commands = re.findall(r"dqnbot ([a-z-]+)", line)  # none where the line continues a command
+                misplaced = any(c != "bridge" for c in commands) if robots_file else "bridge" in commands
+                if misplaced or re.search(r"(my|your)-(robot|world)|fitted", config):
+                    wrong.append((doc.name, line.strip()))
+    assert wrong == []
