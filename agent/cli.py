@@ -83,22 +83,47 @@ def probability(text: str) -> float:
     return value
 
 
+ROBOT_TABLES = {"motors", "ranges", "camera", "safety", "period_s"}  # robot.toml's, which no world has
+
+
+def read_world(file: str) -> dict:
+    """A world file's tables, refusing any that neither a world nor a training run reads: a
+    world's settings are its [sim] table, beside a training run's keys or SITL's [sitl]."""
+    import dataclasses
+
+    from agent.config import TrainConfig
+    from robot_bridge.tomlconfig import ConfigError, read_toml
+
+    data = read_toml(file)
+    unknown = sorted(set(data) - {f.name for f in dataclasses.fields(TrainConfig)} - {"sitl"})
+    if unknown and ROBOT_TABLES & set(data):
+        raise ConfigError(f"{file}: a robot's file ([{'], ['.join(sorted(ROBOT_TABLES & set(data) - {'period_s'}))}]), not a world: give it to --robot")
+    if unknown:
+        raise ConfigError(f"{file}: {unknown[0]}: not a table of a world file (its settings go in [sim], e.g. [sim.appearance]; docs/config.md)")
+    return data
+
+
 def _sim_config(args: argparse.Namespace):
-    from robot_bridge.tomlconfig import load_toml, replace
+    from robot_bridge.tomlconfig import from_dict, replace
     from sim.config import SimConfig
 
-    config = load_toml(SimConfig, args.config, "sim") if getattr(args, "config", None) else SimConfig()
+    config = from_dict(SimConfig, read_world(args.config).get("sim", {}), "sim") if getattr(args, "config", None) else SimConfig()
     if getattr(args, "track", None):
         from sim.track import track_overrides
 
         config = replace(config, {"track": track_overrides(args.track)}, "sim")
     if getattr(args, "robot", None):
-        from robot_bridge.config import RobotConfig
-        from robot_bridge.tomlconfig import to_dict
-
-        drive = load_toml(RobotConfig, args.robot).drive
-        config = replace(config, {"drive": to_dict(drive), "robot": {"wheel_base_m": drive.wheel_base_m}}, "sim")
+        config = replace(config, robot_overrides(args.robot), "sim")
     return config
+
+
+def robot_overrides(file: str) -> dict:
+    """The [sim] overrides that give the simulated robot a real one's limits and wheel base (robot.toml's [drive])."""
+    from robot_bridge.config import RobotConfig
+    from robot_bridge.tomlconfig import load_toml, to_dict
+
+    drive = load_toml(RobotConfig, file).drive
+    return {"drive": to_dict(drive), "robot": {"wheel_base_m": drive.wheel_base_m}}
 
 
 def cmd_sim_view(args: argparse.Namespace) -> None:
@@ -231,7 +256,7 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
     if grays and max(grays) > EXPOSURE_CHANGE * min(grays):
         print(f"  warning: the floor's mean gray differs between the frames ({', '.join(f'{g:.0f}' for g in fit.floor_grays)}): "
               "was the exposure locked? The colours are means over all of them")  # fmt: skip
-    data = read_toml(args.config) if args.config else {}
+    data = read_world(args.config) if args.config else {}
     if args.track:
         from sim.track import track_overrides
 
@@ -279,7 +304,12 @@ def _train_config(args: argparse.Namespace):
     from agent.config import preset
     from robot_bridge.tomlconfig import read_toml
 
-    overrides = read_toml(args.config) if args.config else {}
+    overrides = read_world(args.config) if args.config else {}
+    overrides.pop("sitl", None)  # a SITL world's robot: nothing a training run simulates
+    if args.robot:
+        from robot_bridge.tomlconfig import merge
+
+        overrides["sim"] = merge(overrides.get("sim", {}), robot_overrides(args.robot))
     for key, value in (("seed", args.seed), ("total_steps", args.steps), ("max_minutes", args.minutes), ("num_envs", args.envs)):
         if value is not None:
             overrides[key] = value
@@ -315,7 +345,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     out = Path(args.out or f"runs/{args.preset or 'paper'}-{args.method or 'best-target'}-seed{args.seed or 0}")
     extend = {key: value for key, value in (("total_steps", args.steps), ("max_minutes", args.minutes)) if value is not None}
     if args.resume:
-        given = (("--preset", args.preset), ("--config", args.config), ("--method", args.method), ("--seed", args.seed), ("--envs", args.envs), ("--track", args.track))
+        given = (("--preset", args.preset), ("--config", args.config), ("--method", args.method), ("--seed", args.seed), ("--envs", args.envs), ("--track", args.track), ("--robot", args.robot))
         ignored = [flag for flag, value in given if value is not None]
         if ignored:
             raise UserError(f"--resume continues the run as it was configured; drop {', '.join(ignored)} (only --steps and --minutes may change)")
@@ -817,6 +847,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", "-o", help="run folder (default runs/PRESET-METHOD-seedN)")
     p.add_argument("--config", metavar="FILE.toml", help="overrides on top of the preset (see docs/config.md)")
     p.add_argument("--track", help="figure8 (the paper's), oval, random (a new random road every episode) or random:SEED (that road)")
+    p.add_argument("--robot", metavar="robot.toml", help="train with your robot's limits (speeds, acceleration, wheel base) from the bridge's robot.toml")
     p.add_argument("--device", type=device_name, default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
     p.add_argument("--env", choices=("sim", "zenoh"), default="sim", help="train in-process (sim) or through a robot node over zenoh")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from agent.cli import main
+from conftest import ROOT
 
 
 @pytest.mark.parametrize(
@@ -124,7 +125,7 @@ def test_a_bad_zenoh_config_file_is_one_error_line_without_zenohs_source_paths(t
     assert ".rs:" not in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("flags, named", [(["--preset", "fast"], "--preset"), (["--seed", "0"], "--seed")])
+@pytest.mark.parametrize("flags, named", [(["--preset", "fast"], "--preset"), (["--seed", "0"], "--seed"), (["--robot", "robot.toml"], "--robot")])
 def test_resume_refuses_flags_that_would_change_the_run(tmp_path, flags, named, capsys):
     assert main(["train", "--resume", "--out", str(tmp_path / "run"), *flags]) == 2
     err = capsys.readouterr().err
@@ -163,3 +164,30 @@ def test_output_into_a_closed_pipe_ends_quietly():
     errors = process.stderr.read().decode()
     assert process.wait(timeout=120) == 1
     assert errors == "", errors
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["sim-view", "-o", "x.png"], ["eval", "--policy", "scripted", "--steps", "5"], ["robustness", f"{ROOT}/models/fast.onnx"], ["train", "--steps", "10"]],
+)
+def test_a_world_file_with_a_table_no_command_reads_is_refused_by_name(command, tmp_path, capsys):
+    world = tmp_path / "world.toml"
+    world.write_text("[simm.appearance]\nfloor_rgb = [120, 100, 80]\n")
+    assert main([*command, "--config", str(world)]) == 2
+    err = capsys.readouterr().err
+    assert "simm" in err and "Traceback" not in err
+
+
+def test_robot_toml_given_as_a_world_is_refused_with_where_it_goes(capsys):
+    assert main(["eval", "--policy", "scripted", "--steps", "5", "--config", f"{ROOT}/docs/examples/robot.toml"]) == 2
+    err = capsys.readouterr().err
+    assert "a robot's file" in err and "give it to --robot" in err
+
+
+def test_train_takes_the_robots_limits_from_robot_toml(tmp_path):
+    from agent.cli import _train_config, build_parser
+
+    robot = tmp_path / "robot.toml"
+    robot.write_text("[drive]\nmax_acceleration_m_s2 = 2.0\nwheel_base_m = 0.15\n")
+    config = _train_config(build_parser().parse_args(["train", "--preset", "fast", "--robot", str(robot)]))
+    assert config.sim.drive.max_acceleration_m_s2 == 2.0 and config.sim.robot.wheel_base_m == 0.15
