@@ -103,6 +103,17 @@ def read_world(file: str) -> dict:
     return data
 
 
+def emit_json(target: str, data) -> None:
+    """What ``--json [FILE]`` asks for: one JSON line on stdout ("-", the flag alone), or FILE written."""
+    import json
+
+    if target == "-":
+        print(json.dumps(data))
+        return
+    Path(target).write_text(json.dumps(data, indent=1) + "\n")
+    print(f"wrote {target}")
+
+
 def _sim_config(args: argparse.Namespace):
     from robot_bridge.tomlconfig import from_dict, replace
     from sim.config import SimConfig
@@ -297,7 +308,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
     seed = run_seed if args.seed is None else args.seed
     with progress_bar(total=args.steps, desc=f"evaluating {label}", unit="step", leave=False, disable=not sys.stderr.isatty()) as bar:
         metrics = evaluate(env, policy, args.steps, seed=seed, progress=lambda _: bar.update())
-    print(json.dumps(metrics.as_dict()) if args.json else f"{label}: {metrics.summary()}")
+    if args.json != "-":
+        print(f"{label}: {metrics.summary()}")
+    if args.json:
+        emit_json(args.json, metrics.as_dict())
 
 
 def _train_config(args: argparse.Namespace):
@@ -443,7 +457,7 @@ def cmd_replay(args: argparse.Namespace) -> None:
 def cmd_export(args: argparse.Namespace) -> None:
     from agent.export import export
 
-    report = export(args.target, args.output, samples=args.samples)
+    report = export(args.target, args.out, samples=args.samples)
     spec = report.spec
     print(
         f"wrote {report.path} ({size_text(report.path.stat().st_size)}): {spec.preset}/{spec.method} seed {spec.seed}, "
@@ -518,12 +532,12 @@ def cmd_robustness(args: argparse.Namespace) -> None:
     world = _sim_config(args) if args.config or args.track or args.robot else None  # None: the paper's
     with progress_bar(total=len(suite) * len(args.models), desc="robustness", unit="condition", disable=not sys.stderr.isatty()) as bar:
         rows = robustness.run_suite(args.models, suite, args.steps, args.seed, args.workers, progress=bar.update, world=world)
-    if world is not None:
-        print(f"each condition on top of the world of {', '.join(filter(None, (args.config, args.track and f'--track {args.track}', args.robot)))}")
-    print(robustness.table(rows))
+    if args.json != "-":
+        if world is not None:
+            print(f"each condition on top of the world of {', '.join(filter(None, (args.config, args.track and f'--track {args.track}', args.robot)))}")
+        print(robustness.table(rows))
     if args.json:
-        robustness.write_json(rows, args.json, world)
-        print(f"wrote {args.json}")
+        emit_json(args.json, robustness.result(rows, world))
     if args.chart:
         robustness.chart(rows, args.chart)
         print(f"wrote {args.chart}")
@@ -546,7 +560,10 @@ def cmd_score(args: argparse.Namespace) -> None:
         from sim.track import build_track
 
         save_png(args.path_png, draw_path(base_map(build_track(config.track)), build_track(config.track), result.path))
-    print(json.dumps(result.metrics.as_dict()) if args.json else f"over the wire: {result.metrics.summary()}")
+    if args.json != "-":
+        print(f"over the wire: {result.metrics.summary()}")
+    if args.json:
+        emit_json(args.json, result.metrics.as_dict())
 
 
 def cmd_bridge(args: argparse.Namespace) -> None:
@@ -680,7 +697,7 @@ def cmd_plot(args: argparse.Namespace) -> None:
 
     if not 0 < args.ratio < 1:
         raise UserError(f"--ratio must be between 0 and 1, got {args.ratio}")
-    out = Path(args.output)
+    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.trajectory:
         from agent.evaluation import evaluate
@@ -701,11 +718,10 @@ def cmd_plot(args: argparse.Namespace) -> None:
         plots.plot_scores(runs, out, max_score=args.max_score, metric=args.metric)
         table = plots.summary(runs, args.max_score, metric=args.metric, ratio=args.ratio)
         paired = [plots.paired_difference(runs, method, "original", args.metric, args.ratio) for method in sorted(runs) if method != "original" and "original" in runs]
-        print(plots.summary_text(table, paired))
+        if args.json != "-":
+            print(plots.summary_text(table, paired))
         if args.json:
-            import json
-
-            Path(args.json).write_text(json.dumps({"metric": args.metric, "ratio": args.ratio, "methods": table, "paired": paired}, indent=1))
+            emit_json(args.json, {"metric": args.metric, "ratio": args.ratio, "methods": table, "paired": paired})
     print(f"wrote {out}")
 
 
@@ -828,7 +844,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=at_least(0), default=None, help="evaluation seed (default: a run's own, as in its evals.csv; 0 otherwise)")
     p.add_argument("--epsilon", type=probability, default=None, help="exploration during evaluation (default: the run's setting)")
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda or cuda:N, for a checkpoint (default cpu)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="the metrics as JSON: one line on stdout, or written to FILE")
     p.set_defaults(func=cmd_eval)
 
     p = command(
@@ -867,7 +883,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: original best-target")  # fmt: skip
     p.add_argument("--seeds", type=at_least(0), nargs="+", default=list(SEEDS), metavar="SEED",
                    help=f"the seeds each method runs (default {' '.join(map(str, SEEDS))}): a comparison spread over sittings can run a seed's methods side by side")  # fmt: skip
-    p.add_argument("--out", default="runs/repro", help="folder for the runs (default runs/repro)")
+    p.add_argument("--out", "-o", default="runs/repro", help="folder for the runs (default runs/repro)")
     add_engine_arguments(p)
     p.set_defaults(func=cmd_reproduce)
 
@@ -879,13 +895,13 @@ def build_parser() -> argparse.ArgumentParser:
         "dqnbot plot OUT compares the points. Stop it at any time; the same command resumes it.",
     )
     p.add_argument("file", metavar="SWEEP.toml")
-    p.add_argument("--out", default="runs/sweep", help="folder for the runs (default runs/sweep)")
+    p.add_argument("--out", "-o", default="runs/sweep", help="folder for the runs (default runs/sweep)")
     add_engine_arguments(p)
     p.set_defaults(func=cmd_sweep)
 
     p = command("plot", help="Figure 6 (scores per evaluation by method) or, with --trajectory, Figure 7 (a path)")
     p.add_argument("runs", help="a folder of runs (Figure 6), or one run or checkpoint (--trajectory)")
-    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    p.add_argument("--out", "-o", "--output", dest="out", required=True, metavar="FILE.png", help="PNG to write")
     p.add_argument("--trajectory", action="store_true", help="draw the best network's path during one evaluation")
     p.add_argument("--steps", type=at_least(1), default=5000, help="--trajectory: steps to drive (default 5000)")
     p.add_argument("--seed", type=at_least(0), default=None, help="--trajectory: evaluation seed (default: the run's own)")
@@ -893,7 +909,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metric", choices=("paper_score", "score", "progress_m"), default="paper_score",
                    help="what the figure shows and collapses are counted by: the paper's score (default), the score as trained, or metres along the road")
     p.add_argument("--ratio", type=positive, default=0.3, help="a collapse is an evaluation below this share of the running best (default 0.3, the paper's)")
-    p.add_argument("--json", metavar="FILE.json", help="also write the table and the paired comparisons with original")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="the table and the paired comparisons with original as JSON: one line on stdout, or written to FILE")
     p.set_defaults(func=cmd_plot)
 
     p = command(
@@ -904,7 +920,7 @@ def build_parser() -> argparse.ArgumentParser:
         "observations and print the difference.",
     )
     p.add_argument("target", help="a run folder (its best.pt) or a checkpoint file")
-    p.add_argument("-o", "--output", required=True, metavar="FILE.onnx", help="model file to write, e.g. models/fast.onnx")
+    p.add_argument("--out", "-o", "--output", dest="out", required=True, metavar="FILE.onnx", help="model file to write, e.g. models/fast.onnx")
     p.add_argument("--samples", type=at_least(1), default=1000, help="simulator observations to verify onnxruntime against torch (default 1000)")
     p.set_defaults(func=cmd_export)
 
@@ -926,7 +942,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=at_least(100), default=3000, help="steps per condition (default 3000)")
     p.add_argument("--seed", type=at_least(0), default=0, help="evaluation seed (default 0)")
     p.add_argument("--workers", type=at_least(1), default=1, help="processes scoring conditions in parallel (one per core)")
-    p.add_argument("--json", metavar="FILE.json", help="write every condition's metrics")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="every condition's metrics as JSON: one line on stdout, or written to FILE")
     p.add_argument("--chart", metavar="FILE.png", help="write a bar chart of metres per condition (needs matplotlib)")
     p.set_defaults(func=cmd_robustness)
 
@@ -989,7 +1005,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=at_least(1), default=5000, help="control steps to score (default 5000)")
     p.add_argument("--timeout", type=positive, default=5.0, help="give up after this many seconds without sensors")
     p.add_argument("--path-png", metavar="FILE.png", help="also draw the robot's path on the map")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="the metrics as JSON: one line on stdout, or written to FILE")
     p.set_defaults(func=cmd_score)
 
     p = command(

@@ -11,7 +11,6 @@ for ONNX models.
 
 from __future__ import annotations
 
-import json
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -316,11 +315,11 @@ def chart(rows: list[dict], path: str | Path) -> None:
     plt.close(fig)
 
 
-def write_json(rows: list[dict], path: str | Path, world=None) -> None:
+def result(rows: list[dict], world=None) -> dict:
     """The rows, their summary and the bar; with ``world``, the [sim] settings the conditions changed."""
     from robot_bridge.tomlconfig import to_dict
 
-    result = {"bar": {**BAR, "progress_m": rows[0]["bar_progress_m"]}, "rows": rows, "summary": summary(rows)}
+    out = {"bar": {**BAR, "progress_m": rows[0]["bar_progress_m"]}, "rows": rows, "summary": summary(rows)}
     if world is not None:
-        result["world"] = to_dict(world)
-    Path(path).write_text(json.dumps(result, indent=1))
+        out["world"] = to_dict(world)
+    return out

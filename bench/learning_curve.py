@@ -56,7 +56,7 @@ def robustness_of(run_dir: Path, suite: str, workers: int) -> dict:
         rows = json.loads(done.read_text())["rows"]
     else:
         rows = robustness.run_suite([str(run_dir)], robustness.suite(suite), workers=workers)
-        robustness.write_json(rows, done)
+        done.write_text(json.dumps(robustness.result(rows), indent=1))
     driven = sum(r["drives"] for r in rows)
     plain = next(r for r in rows if r["condition"] == "plain figure-8")
     return {

@@ -70,3 +70,28 @@ def test_the_docs_call_the_robots_file_robot_toml_and_the_worlds_world_toml():
                 if misplaced or re.search(r"(my|your)-(robot|world)|fitted", config):
                     wrong.append((doc.name, line.strip()))
     assert wrong == []
+
+
+def test_json_is_one_line_on_stdout_or_a_file_for_every_command_that_has_it(tmp_path, capsys):
+    import json
+
+    from agent.cli import main
+
+    assert main(["eval", "--policy", "scripted", "--steps", "5", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["steps"] == 5
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--policy", "scripted", "--steps", "5", "--json", str(out)]) == 0
+    assert "scripted policy: score" in capsys.readouterr().out and json.loads(out.read_text())["steps"] == 5
+    assert main(["robustness", f"{ROOT}/models/fast.onnx", "--suite", "tiny", "--steps", "100", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["rows"]) == 3
+
+
+def test_every_output_is_out_or_o():
+    from agent.cli import build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    for name, command in commands.items():
+        for action in command._actions:
+            if action.dest in ("out", "output"):
+                assert action.dest == "out" and {"--out", "-o"} <= set(action.option_strings), (name, action.option_strings)
