@@ -95,3 +95,36 @@ def test_every_output_is_out_or_o():
         for action in command._actions:
             if action.dest in ("out", "output"):
                 assert action.dest == "out" and {"--out", "-o"} <= set(action.option_strings), (name, action.option_strings)
+
+
+def _keys(table, prefix=""):
+    """Dotted keys of a TOML table (an array of tables by its first entry)."""
+    out = set()
+    for key, value in table.items():
+        if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            value = value[0]
+        out |= _keys(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}"}
+    return out
+
+
+def test_docs_config_lists_every_key_the_dataclasses_have():
+    import tomllib
+
+    from agent.config import TrainConfig
+    from robot_bridge.tomlconfig import to_dict
+
+    text = Path(ROOT, "docs", "config.md").read_text()
+    (block,) = re.findall(r"```toml\n(.*?)```", text, re.S)
+    assert _keys(tomllib.loads(block)) == _keys(to_dict(TrainConfig()))
+
+
+def test_docs_hardware_lists_every_sitl_key():
+    import tomllib
+
+    from robot_bridge.tomlconfig import to_dict
+    from sim.sitl import SitlConfig
+
+    text = Path(ROOT, "docs", "hardware.md").read_text()
+    block = next(b for b in re.findall(r"```toml\n(.*?)```", text, re.S) if b.startswith("[sitl]"))
+    documented = _keys(tomllib.loads(block)["sitl"]) | set(re.findall(r"(\w+_mirrored)", block))  # unset by default: named in a comment
+    assert documented == set(to_dict(SitlConfig()).keys()) | {"left_mirrored", "right_mirrored"}
