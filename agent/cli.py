@@ -858,7 +858,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("original", "best-target"), help="DQN as published, or with the paper's best-target rule (default)")
     p.add_argument("--seed", type=at_least(0), help="seed for everything (default 0)")
     p.add_argument("--steps", type=at_least(1), help="env steps to train, over all envs (default: the preset's)")
-    p.add_argument("--minutes", type=positive, help="stop after this much wall time (default: no limit)")
+    p.add_argument("--minutes", type=non_negative, help="stop after this much wall time (default: no limit; 0 means no limit, as max_minutes = 0 does in a config)")
     p.add_argument("--envs", type=at_least(1), help="robots simulated in parallel (default: the preset's)")
     p.add_argument("--out", "-o", help="run folder (default runs/PRESET-METHOD-seedN)")
     p.add_argument("--config", metavar="FILE.toml", help="overrides on top of the preset (see docs/config.md)")

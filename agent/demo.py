@@ -54,7 +54,7 @@ def main() -> int:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     print(f"\n$ dqnbot sim --realtime --speedup {args.speedup} --listen {endpoint} &\n$ dqnbot run --model {out / 'policy.onnx'} --connect {endpoint} &", flush=True)
     sim = subprocess.Popen([*python, "sim", "--realtime", "--speedup", str(args.speedup), "--listen", endpoint, "--seed", "0", "--status-every", "0"], env=env)
-    runtime = subprocess.Popen([*python, "run", "--model", str(out / "policy.onnx"), "--connect", endpoint, "--status-every", "10"], env=env)
+    runtime = subprocess.Popen([*python, "run", "--model", str(out / "policy.onnx"), "--connect", endpoint, "--status-every", "10", "--timeout", "120"], env=env)
     try:
         time.sleep(2.0)
         _step(["score", "--connect", endpoint, "--steps", str(args.steps), "--path-png", str(out / "path.png")])

@@ -191,3 +191,9 @@ def test_train_takes_the_robots_limits_from_robot_toml(tmp_path):
     robot.write_text("[drive]\nmax_acceleration_m_s2 = 2.0\nwheel_base_m = 0.15\n")
     config = _train_config(build_parser().parse_args(["train", "--preset", "fast", "--robot", str(robot)]))
     assert config.sim.drive.max_acceleration_m_s2 == 2.0 and config.sim.robot.wheel_base_m == 0.15
+
+
+def test_train_minutes_zero_means_no_limit_as_in_a_config():
+    from agent.cli import _train_config, build_parser
+
+    assert _train_config(build_parser().parse_args(["train", "--minutes", "0"])).max_minutes == 0
