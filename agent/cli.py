@@ -228,12 +228,12 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
     import cv2
     import numpy as np
 
+    import shutil
+
     from robot_bridge.snapshot import parse_pose
-    from robot_bridge.tomlconfig import merge, read_toml, toml_text
+    from robot_bridge.tomlconfig import merge, toml_text
     from sim.fitting import TEXTURE_RMS, apply_fit, fit_world
 
-    if args.config and Path(args.config).resolve() == Path(args.out).resolve():
-        raise UserError(f"--out {args.out} is the config the fit starts from: choose another file, so that yours is kept")
     frames, poses = [], []
     for image, pose in args.frame:
         try:
@@ -274,6 +274,10 @@ def cmd_fit_world(args: argparse.Namespace) -> None:
         data = merge(data, {"sim": {"track": track_overrides(args.track)}})
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists():  # the world it started from, most often: kept, with its comments, beside the fitted one
+        kept = out.with_name(out.name + ".bak")
+        shutil.copyfile(out, kept)
+        print(f"kept the {out} before the fit as {kept}")
     sources = ", ".join(f"{image} at {pose}" for image, pose in args.frame)
     out.write_text(f"# The simulator fitted by dqnbot fit-world to {sources}\n" + toml_text(apply_fit(data, fit)))
     first_image, first_pose = args.frame[0]
@@ -827,7 +831,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit", metavar="LIST", help="the camera values to fit, comma-separated, of height, forward, pitch, yaw, roll "
                    "and hfov (an uncalibrated lens's field of view); default height,pitch,yaw,roll and, for a lens without a calibration, "
                    "hfov; none: the colours alone")  # fmt: skip
-    p.add_argument("--out", "-o", default="world.toml", help="the world file to write: the --config world with the fit on top (default world.toml; it may be the --config file itself)")
+    p.add_argument("--out", "-o", default="world.toml", help="the world file to write: the --config world with the fit on top (default world.toml; it may be the --config file itself: "
+                   "a file it replaces is kept as FILE.bak)")
     p.set_defaults(func=cmd_fit_world)
 
     p = command(

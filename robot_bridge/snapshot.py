@@ -59,5 +59,5 @@ def snapshots(camera: Camera, config: CameraConfig, folder: Path, lines: Iterabl
         print(f"{path}: {frame.shape[1]}x{frame.shape[0]}" + (f" at {answer}" if pose else ""), file=out, flush=True)
     print(f"saved {len(saved)} frames in {folder}", file=out)
     if posed:
-        print("fit the simulator to them: dqnbot fit-world --config YOUR-WORLD.toml " + " ".join(posed), file=out)
+        print("fit the simulator to them: dqnbot fit-world --config world.toml -o world.toml " + " ".join(posed), file=out)
     return saved

@@ -530,7 +530,7 @@ def test_snapshots_save_captured_frames_numbered_on_and_print_the_fit_world_comm
     assert [int(cv2.imread(str(out / f"frame-00{k}.png")).mean()) for k in (0, 1)] == [40, 200]
     assert cv2.imread(str(out / "frame-000.png")).shape == (240, 320, 3)  # as captured, not shrunk
     assert "expected X,Y,HEADING (metres, metres, degrees), got '1.5,north'; no frame saved" in printed and "saved 2 frames" in printed
-    assert f"dqnbot fit-world --config YOUR-WORLD.toml --frame {out / 'frame-001.png'} 1.5,1.5,45" in printed
+    assert f"dqnbot fit-world --config world.toml -o world.toml --frame {out / 'frame-001.png'} 1.5,1.5,45" in printed
     monkeypatch.setattr("sys.stdin", io.StringIO("\n"))  # again: numbered on, nothing overwritten
     assert main(argv) == 0
     assert sorted(p.name for p in out.iterdir()) == ["frame-000.png", "frame-001.png", "frame-002.png"]

@@ -3,6 +3,7 @@
 import dataclasses
 import math
 import tomllib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -99,8 +100,10 @@ def test_fit_world_writes_a_config_that_keeps_the_rest_of_the_world(tmp_path, ca
     assert fitted.cameras[0].pitch_deg == pytest.approx(26.5, abs=0.6)
     assert np.abs(np.subtract(fitted.appearance.floor_rgb, (120, 100, 80))).max() <= 3
 
-    assert main(["fit-world", *args[:3], "--config", str(out), "-o", str(out)]) == 2
-    assert "is the config the fit starts from" in capsys.readouterr().err
+    before = out.read_text()
+    assert main(["fit-world", *args[:3], "--config", str(out), "-o", str(out)]) == 0  # the world fitted again, in place
+    assert f"kept the {out} before the fit as {out}.bak" in capsys.readouterr().out
+    assert Path(f"{out}.bak").read_text() == before and load_toml(SimConfig, out, "sim").exposure.speed == 0.5
     assert main(["fit-world", "--frame", str(tmp_path / "frame0.png"), "1.5,1.5"]) == 2
     assert "expected X,Y,HEADING" in capsys.readouterr().err
     assert main(["fit-world", "--frame", str(tmp_path / "frame0.png"), "0.05,0.05,0", "-o", str(tmp_path / "x.toml")]) == 2
