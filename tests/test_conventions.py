@@ -128,3 +128,36 @@ def test_docs_hardware_lists_every_sitl_key():
     block = next(b for b in re.findall(r"```toml\n(.*?)```", text, re.S) if b.startswith("[sitl]"))
     documented = _keys(tomllib.loads(block)["sitl"]) | set(re.findall(r"(\w+_mirrored)", block))  # unset by default: named in a comment
     assert documented == set(to_dict(SitlConfig()).keys()) | {"left_mirrored", "right_mirrored"}
+
+
+def _summary(name: str) -> dict:
+    import json
+
+    data = json.loads(Path(ROOT, "docs", "results", "robust-preset-intel", name).read_text())
+    return {Path(model).name: (s["drives"], s["conditions"]) for model, s in data["summary"].items()}
+
+
+def test_the_suite_counts_the_readmes_quote_are_their_jsons():
+    """README.md and models/README.md quote the shipped models' suite results: from the JSON they were measured in."""
+
+    def none(count: int) -> str:
+        return "none" if count == 0 else str(count)
+
+    shipped, draws = _summary("shipped-vs-fast.json"), _summary("draws-robust-vs-fast.json")
+    auto, robot_world = _summary("draws-auto-exposure-robust.json"), _summary("robot-world-robust-vs-fast.json")
+    (r, n), (f, _) = shipped["robust.onnx"], shipped["fast.onnx"]
+    (dr, dn), (df, _) = draws["robust.onnx"], draws["fast.onnx"]
+    (ae, aen) = auto["robust.onnx"]
+    (wr, wn), (wf, _) = robot_world["robust.onnx"], robot_world["fast.onnx"]
+    quoted = {
+        "README.md": [f"it drives in {r} of the suite's {n} conditions", f"`models/fast.onnx` (the simulator's one clean world) in {f};",
+                      f"in {dr} of {dn} worlds drawn from its training ranges on a locked exposure (`fast.onnx` {none(df)}), {ae} of {aen} with auto exposure"],
+        "models/README.md": [f"It drives in {r} of the robustness suite's {n} conditions (`fast.onnx`: {f})",
+                             f"in {dr} of {dn} worlds drawn from its own training ranges (`--suite draws`; `fast.onnx`: {none(df)}), in {ae} of them",
+                             f"drives in {r} of {n} conditions (`fast.onnx`: {f})", f"drives in {dr} of {dn} (`fast.onnx`: {none(df)})", f"): {ae} of {aen},",
+                             f"drives in {wr} of the {wn} conditions (`fast.onnx`: {wf})"],
+    }  # fmt: skip
+    for doc, phrases in quoted.items():
+        text = " ".join(Path(ROOT, *doc.split("/")).read_text().split())
+        missing = [phrase for phrase in phrases if phrase not in text]
+        assert missing == [], doc
