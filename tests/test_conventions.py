@@ -2,6 +2,7 @@
 
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 from conftest import ROOT, dqnbot_process, free_port
@@ -161,3 +162,25 @@ def test_the_suite_counts_the_readmes_quote_are_their_jsons():
         text = " ".join(Path(ROOT, *doc.split("/")).read_text().split())
         missing = [phrase for phrase in phrases if phrase not in text]
         assert missing == [], doc
+
+
+def test_the_laptop_dry_run_of_docs_hardware_runs_from_a_fresh_checkout(tmp_path):
+    text = Path(ROOT, "docs", "hardware.md").read_text()
+    block = re.search(r"## Try it before you wire it.*?```sh\n(.*?)```", text, re.S).group(1)
+    commands = [line.split("  #")[0].strip() for line in block.replace("\\\n", " ").splitlines()]
+    bridges = [c for c in commands if c.startswith("dqnbot bridge")]
+    assert len(bridges) == 2
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    for command in bridges:
+        args = command.replace("tcp/127.0.0.1:7447", endpoint).split()[1:]
+        if "--listen" in args:
+            args += ["--max-steps", "3"]
+        result = subprocess.run([sys.executable, "-m", "agent.cli", *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert result.returncode == 0, (command, result.stderr[-2000:])
+
+
+def test_results_md_counts_the_evaluations_its_runs_made():
+    rows = [len(path.read_text().splitlines()) - 1 for path in Path(ROOT, "docs", "results", "repro-fast").glob("*/seed*/evals.csv")]
+    assert rows and len(set(rows)) == 1
+    made, text = rows[0], " ".join(Path(ROOT, "docs", "results.md").read_text().split())
+    assert f"| `medium` | 100,000 | {made} on the fast preset" in text and f"100,000 env steps a run, {made} evaluations of 5,000 steps" in text
