@@ -184,3 +184,13 @@ def test_results_md_counts_the_evaluations_its_runs_made():
     assert rows and len(set(rows)) == 1
     made, text = rows[0], " ".join(Path(ROOT, "docs", "results.md").read_text().split())
     assert f"| `medium` | 100,000 | {made} on the fast preset" in text and f"100,000 env steps a run, {made} evaluations of 5,000 steps" in text
+
+
+def test_the_guides_seed_count_is_the_robust_presets_learning_curve():
+    import json
+
+    runs = [json.loads(line) for line in Path(ROOT, "docs", "results", "robust-preset-zen5", "learning_curve.jsonl").read_text().splitlines()]
+    words = {3: "three", 4: "four", 5: "five", 2: "two", 1: "one"}
+    phrase = f"{words[sum(r['robust'] for r in runs)]} of {words[len(runs)]} 30-minute seeds drive in 90 % of the suite"
+    for doc in ("guide.md", "sim-to-real.md"):
+        assert phrase in " ".join(Path(ROOT, "docs", doc).read_text().split()), doc
