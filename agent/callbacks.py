@@ -89,6 +89,22 @@ class Budget(Callback):
         return max(0.0, self.budget_s - run.wall_s)
 
 
+class UntilDriving(Callback):
+    """Ends the run at the first evaluation that meets the driving bar (``train --until-driving``)."""
+
+    def __init__(self) -> None:
+        self.reached: dict | None = None
+
+    def on_evaluation(self, run: TrainingRun, row: dict) -> None:
+        from agent.evaluation import drives
+
+        if self.reached is None and drives(row):
+            self.reached = row
+
+    def on_step(self, run: TrainingRun) -> bool:
+        return self.reached is None
+
+
 class RunLog(Callback):
     """evals.csv, TensorBoard scalars (evaluations, loss, speed) and the resolved config.json."""
 

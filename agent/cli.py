@@ -372,15 +372,53 @@ def cmd_train(args: argparse.Namespace) -> None:
     if args.env == "zenoh":
         envs = _zenoh_envs(args, config)
     stop = _stop_on_signals()
-    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet, envs=envs, extend=extend, should_stop=stop.is_set)
+    callbacks = []
+    if args.until_driving:
+        from agent.callbacks import UntilDriving
+
+        callbacks.append(UntilDriving())
+    result = train(config, out, device=args.device, resume=args.resume, show_progress=not args.quiet, envs=envs, extend=extend,
+                   should_stop=stop.is_set, callbacks=callbacks)  # fmt: skip
     best = f"{result.best_score:.0f}" if result.best_score is not None else "none yet"
     print(
         f"{out}: {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s "
         f"({result.env_steps_per_s:.0f} env steps/s, {result.updates_per_s:.1f} updates/s); "
         f"{len(result.evaluations)} evaluations, best score {best}"
     )
+    print(f"{out}: {learnt_text(result)}")
     if stop.is_set():
         print(f"dqnbot train: stopped; checkpoint saved at step {result.env_steps}: dqnbot train --resume --out {out} continues it", file=sys.stderr)
+
+
+def learnt_text(result) -> str:
+    """Whether the run has learnt to drive: its first evaluation at the driving bar, or why there is none yet."""
+    from agent.evaluation import BAR, drives
+
+    driving = [row for row in result.evaluations if drives(row)]
+    if driving:
+        first = driving[0]
+        return (f"it drives: evaluation {int(first['evaluation'])} met the driving bar ({float(first['progress_m']):.0f} m, "
+                f"{100 * float(first['far_fraction']):.0f} % far) after {int(first['env_steps'])} env steps, {float(first['wall_s']):.0f} s; "
+                f"{len(driving)} of {len(result.evaluations)} evaluations at the bar")  # fmt: skip
+    text = (f"it has NOT learnt to drive yet: no evaluation met the driving bar ({BAR['progress_m']:.0f} m along the road, "
+            f"{100 * BAR['far_fraction']:.0f} % far steps, at most {BAR['collisions_per_1000']:.0f} collisions per 1,000 steps)")  # fmt: skip
+    if not result.evaluations:
+        text += ", and none was made: the run stopped before its first evaluation"
+    load, cores = busy_load()
+    if load is not None:
+        text += (f". This machine was busy (load average {load:.1f} on {cores} cores): training ran at {result.env_steps_per_s:.0f} "
+                 "env steps/s, a share of what it reaches alone (docs/benchmarks.md); train on a quiet machine")  # fmt: skip
+    return text + f"; to train on: dqnbot train --resume --out {result.run_dir} --minutes 10"
+
+
+def busy_load() -> tuple[float | None, int]:
+    """The last minute's load average if more than this process's own training kept the cores busy, else None."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return None, cores
+    return (load, cores) if load > cores + 0.75 else (None, cores)
 
 
 def cmd_sim(args: argparse.Namespace) -> None:
@@ -872,6 +910,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", type=device_name, default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
     p.add_argument("--env", choices=("sim", "zenoh"), default="sim", help="train in-process (sim) or through a robot node over zenoh")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    p.add_argument("--until-driving", action="store_true", help="stop at the first evaluation that meets the driving bar "
+                   "(50 m along the road, 90 %% far steps, at most 2 collisions per 1,000 steps), or at the budget, whichever comes first")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_session_arguments(p)
     p.set_defaults(func=cmd_train)

@@ -1,8 +1,9 @@
 """``make demo``: the whole pipeline on the built-in defaults, end to end.
 
-Train the fast preset for a few minutes, export the best network to ONNX, start the
-simulator as a real-time robot node and the torch-free runtime as separate processes talking
-zenoh on loopback, score the drive from the wire, and draw the path.
+Train the fast preset until its first evaluation that meets the driving bar (at most
+``--minutes``), export the best network to ONNX, start the simulator as a real-time robot node
+and the torch-free runtime as separate processes talking zenoh on loopback, score the drive
+from the wire, and draw the path. It ends by saying whether the policy has learnt to drive.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def _step(argv: list[str]) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m agent.demo", description=__doc__)
-    parser.add_argument("--minutes", type=positive, default=4.0, help="training time (default 4)")
+    parser.add_argument("--minutes", type=positive, default=10.0, help="at most this much training, if no evaluation meets the driving bar sooner (default 10)")
     parser.add_argument("--steps", type=at_least(1), default=1000, help="control steps to drive and score over the wire (default 1000)")
     parser.add_argument("--speedup", type=positive, default=5.0, help="run the real-time simulator this much faster than real time")
     parser.add_argument("--out", default="runs/demo", help="folder for the run, the model and the pictures (default runs/demo)")
@@ -46,7 +47,8 @@ def main() -> int:
     if (run / "checkpoint.pt").exists():
         print(f"\n{run} already trained: using it (delete it to train again)")
     else:
-        _step(["train", "--preset", "fast", "--minutes", str(args.minutes), "--out", str(run)])
+        print(f"\ntraining until the policy drives by the bar, at most {args.minutes:g} minutes", flush=True)
+        _step(["train", "--preset", "fast", "--minutes", str(args.minutes), "--until-driving", "--out", str(run)])
     _step(["export", str(run), "-o", str(out / "policy.onnx")])
 
     endpoint = _free_endpoint()
@@ -65,7 +67,28 @@ def main() -> int:
         for process in (runtime, sim):
             process.wait(20)
     print(f"\nthe map: {out / 'world.png'}; the drive over zenoh: {out / 'path.png'}; the policy: {out / 'policy.onnx'}")
+    print(verdict(run))
     return 0
+
+
+def verdict(run: Path) -> str:
+    """The demo's last line: whether the trained policy has learnt to drive, and if not, what to do."""
+    import csv
+
+    from agent.cli import busy_load
+    from agent.evaluation import drives
+
+    rows = []
+    if (run / "evals.csv").exists():
+        with open(run / "evals.csv") as f:
+            rows = list(csv.DictReader(f))
+    if any(drives(row) for row in rows):
+        return "the policy has learnt to drive: an evaluation met the driving bar"
+    load, cores = busy_load()
+    why = (f"this machine was busy (load average {load:.1f} on {cores} cores), so training ran slower than it does alone"
+           if load is not None else "its training budget ran out first")  # fmt: skip
+    return (f"the policy has NOT learnt to drive yet: no evaluation met the driving bar; {why}. Run make demo again on a quiet "
+            f"machine, or train on: dqnbot train --resume --out {run} --minutes 10")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -55,10 +55,16 @@ class EvalMetrics:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def drives(self) -> bool:
+        """Whether this drive meets the driving bar, its 50 m in 5,000 steps in proportion to its steps."""
+        return drives(self, BAR["progress_m"] * self.steps / BAR_STEPS)
+
     def summary(self) -> str:
+        bar = f"{BAR['progress_m'] * self.steps / BAR_STEPS:.0f} m, {100 * BAR['far_fraction']:.0f} % far, at most {BAR['collisions_per_1000']:.0f} collisions/1000"
         return (
             f"score {self.score:.0f} (paper {self.paper_score:.0f}) | collisions/1000 {self.collisions_per_1000:.2f} | "
-            f"far {100 * self.far_fraction:.1f}% | progress {self.progress_m:.1f} m ({self.laps:.2f} laps)"
+            f"far {100 * self.far_fraction:.1f}% | progress {self.progress_m:.1f} m ({self.laps:.2f} laps) | "
+            + ("drives (meets the bar: " if self.drives() else "does NOT drive (below the bar: ") + f"{bar})"
         )
 
 

@@ -197,3 +197,37 @@ def test_train_minutes_zero_means_no_limit_as_in_a_config():
     from agent.cli import _train_config, build_parser
 
     assert _train_config(build_parser().parse_args(["train", "--minutes", "0"])).max_minutes == 0
+
+
+def _evaluation(k, progress_m, far=0.95):
+    return {"evaluation": k, "env_steps": 5000 * k, "wall_s": 30.0 * k, "progress_m": progress_m, "far_fraction": far, "collisions_per_1000": 0.0}
+
+
+def test_train_says_whether_the_run_has_learnt_to_drive(tmp_path):
+    from agent.callbacks import UntilDriving
+    from agent.cli import learnt_text
+    from agent.train import TrainResult
+
+    learning = TrainResult(tmp_path, 10000, 2000, 60.0, [_evaluation(1, 12.0), _evaluation(2, 31.0)], None, 160.0, 30.0)
+    assert "it has NOT learnt to drive yet" in learnt_text(learning) and f"--resume --out {tmp_path}" in learnt_text(learning)
+    learnt = TrainResult(tmp_path, 15000, 3000, 90.0, [*learning.evaluations, _evaluation(3, 64.0)], None, 160.0, 30.0)
+    assert learnt_text(learnt).startswith("it drives: evaluation 3 met the driving bar (64 m, 95 % far) after 15000 env steps")
+    until = UntilDriving()
+    for row in learning.evaluations:
+        until.on_evaluation(None, row)
+    assert until.on_step(None)
+    until.on_evaluation(None, learnt.evaluations[-1])
+    assert not until.on_step(None)  # the run ends at its first evaluation at the bar
+
+
+def test_the_demo_ends_saying_whether_the_policy_drives(tmp_path):
+    import csv
+
+    from agent.demo import verdict
+
+    assert "has NOT learnt to drive yet" in verdict(tmp_path)  # no evaluation at all
+    with open(tmp_path / "evals.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(_evaluation(1, 0.0)))
+        writer.writeheader()
+        writer.writerow(_evaluation(1, 70.0))
+    assert verdict(tmp_path).startswith("the policy has learnt to drive")
