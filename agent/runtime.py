@@ -131,9 +131,10 @@ class RuntimeStats:
 
 
 class Runtime(Node):
-    def __init__(self, session, keys: Keys, policy: OnnxPolicy, stale_periods: float = 2.5, status_every_s: float = 1.0, out=sys.stderr):
+    def __init__(self, session, keys: Keys, policy: OnnxPolicy, stale_periods: float = 2.5, status_every_s: float = 1.0, out=None):
         super().__init__(session, keys)
-        self.policy, self.out = policy, out
+        self.policy = policy
+        self.out = sys.stderr if out is None else out  # looked up now, not when the module was imported
         self.period_s = policy.spec.period_s
         self.stale_s = stale_periods * self.period_s
         self.camera_order = protocol.Freshness()

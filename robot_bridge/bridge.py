@@ -232,8 +232,9 @@ class Bridge(Node):
         super().close()
 
 
-def check(config: RobotConfig, hardware_factory=open_hardware, out=sys.stdout) -> bool:
+def check(config: RobotConfig, hardware_factory=open_hardware, out=None) -> bool:
     """``dqnbot bridge --check``: what is connected, and a few live readings. Motors do not move."""
+    out = sys.stdout if out is None else out
     ok = True
     try:
         hardware = hardware_factory(config)

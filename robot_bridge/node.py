@@ -229,8 +229,9 @@ class Node:
 class StatusLine:
     """A line on stderr every ``every_s`` seconds."""
 
-    def __init__(self, name: str, every_s: float = 5.0, stream=sys.stderr):
-        self.name, self.every_s, self.stream = name, every_s, stream
+    def __init__(self, name: str, every_s: float = 5.0, stream=None):
+        self.name, self.every_s = name, every_s
+        self.stream = sys.stderr if stream is None else stream  # looked up now, not when the module was imported
         self.last = time.monotonic()
 
     def due(self) -> bool:
