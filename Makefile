@@ -41,6 +41,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/inbox_handover.py
 	$(BIN)/python bench/engines.py
 	$(BIN)/python bench/sitl.py
+	$(BIN)/python bench/busy_machine.py
 
 # The robot's install on arm64 Debian bookworm under qemu (root; builds its root once, then reuses it).
 pi-check: $(STAMP)

@@ -113,6 +113,29 @@ def make_envs(config: TrainConfig):
     return VectorRoadEnv(config.num_envs, config.sim)
 
 
+def idle_cores(sample_s: float = 0.25) -> int:
+    """How many of this process's cores the rest of the machine leaves idle, over ``sample_s``:
+    torch's intra-op threads, one per idle core. Its threads spin while they wait for work, so
+    one per core on a machine where another process keeps a core busy runs at a third of the
+    speed one thread reaches there (bench/busy_machine.py); alone, one per core is fastest."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+    def idle_and_total() -> tuple[int, int]:
+        with open("/proc/stat") as stat:
+            fields = [int(v) for v in stat.readline().split()[1:]]
+        return fields[3] + fields[4], sum(fields[:8])  # idle + iowait; user .. steal
+
+    try:
+        idle0, total0 = idle_and_total()
+        time.sleep(sample_s)
+        idle1, total1 = idle_and_total()
+    except (OSError, ValueError, IndexError):  # not Linux: every core
+        return cores
+    idle_share = (idle1 - idle0) / max(1, total1 - total0)  # of the whole machine's CPUs
+    idle = idle_share * (os.cpu_count() or cores)
+    return max(1, min(cores, round(idle)))
+
+
 def train(
     config: TrainConfig | None,
     run_dir: str | Path,
@@ -139,8 +162,7 @@ def train(
     elif (run_dir / "checkpoint.pt").exists():
         raise RunExists(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    torch.set_num_threads(int(os.environ.get("DQNBOT_TORCH_THREADS", cores)))
+    torch.set_num_threads(int(os.environ.get("DQNBOT_TORCH_THREADS", 0)) or idle_cores())
     keep_freed_memory()
 
     dqn_cfg, n = config.dqn, config.num_envs

@@ -1,8 +1,9 @@
 """Training on a busy machine: the fast preset's env steps/s alone and beside one CPU-bound
-process (a Python busy loop, as another user's job), with torch's intra-op threads at one per
-core (the default) or one, and OpenMP's idle threads spinning (its default wait policy) or
-sleeping (``OMP_WAIT_POLICY=PASSIVE``). Each run is a fresh interpreter training
-``--steps`` env steps without evaluations. Prints one JSON line.
+process (a Python busy loop, as another user's job), with torch's intra-op threads as the
+trainer picks them (``auto``: one per idle core, ``agent.train.idle_cores``), one per core, or
+one, and with one per core and OpenMP's idle threads sleeping (``OMP_WAIT_POLICY=PASSIVE``)
+instead of spinning. Each run is a fresh interpreter training ``--steps`` env steps without
+evaluations. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -39,6 +40,8 @@ def one(steps: int, threads: int | None, passive: bool, busy: bool) -> float:
     if passive:
         env["OMP_WAIT_POLICY"] = "PASSIVE"
     neighbour = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
+    if neighbour is not None:
+        time.sleep(1.0)  # running before the training looks at the machine
     try:
         out = subprocess.run([sys.executable, "-c", TRAIN, str(steps)], cwd=ROOT, env=env, capture_output=True, text=True, check=True).stdout
     finally:
@@ -55,8 +58,8 @@ def main() -> None:
     cores = len(os.sched_getaffinity(0))
     result = {"bench": "busy_machine", "steps": args.steps}
     for busy in (False, True):
-        for threads, passive in ((None, False), (None, True), (1, False), (1, True)):
-            name = f"{'busy' if busy else 'alone'}_threads_{threads or cores}_{'passive' if passive else 'spinning'}"
+        for threads, passive in ((None, False), (cores, False), (1, False), (cores, True)):
+            name = f"{'busy' if busy else 'alone'}_threads_{threads or 'auto'}" + ("_passive" if passive else "")
             result[name] = one(args.steps, threads, passive, busy)
     print(json.dumps({**result, "machine": describe()}))
 
