@@ -130,6 +130,9 @@ class TrainConfig:
     max_minutes: float = 0.0  # stop after this much wall time; 0 for no limit
     checkpoint_replay: bool = False  # save the replay buffer with each checkpoint (exact resume)
     randomization_widen_steps: int = 0  # env steps over which sim.randomization's ranges widen from none to full (0: full at once)
+    # torch's intra-op threads; 0: one per core the rest of the machine leaves idle when the run
+    # starts. The run saves the number it used, so that its resumption computes alike.
+    torch_threads: int = 0
     sim: SimConfig = field(default_factory=SimConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
@@ -141,6 +144,7 @@ class TrainConfig:
         check(1 <= self.num_envs <= 256, f"{path}.num_envs", f"must be in [1, 256], got {self.num_envs}")
         check(self.max_minutes >= 0, f"{path}.max_minutes", f"must be zero or positive, got {self.max_minutes}")
         check(self.randomization_widen_steps >= 0, f"{path}.randomization_widen_steps", f"must be zero or positive, got {self.randomization_widen_steps}")
+        check(self.torch_threads >= 0, f"{path}.torch_threads", f"must be zero (one per idle core) or positive, got {self.torch_threads}")
 
 
 def _fast() -> dict[str, Any]:

@@ -162,7 +162,9 @@ def train(
     elif (run_dir / "checkpoint.pt").exists():
         raise RunExists(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(int(os.environ.get("DQNBOT_TORCH_THREADS", 0)) or idle_cores())
+    threads = int(os.environ.get("DQNBOT_TORCH_THREADS", 0)) or config.torch_threads or idle_cores()
+    config = replace(config, torch_threads=threads)  # saved with the run: its resumption computes alike
+    torch.set_num_threads(threads)
     keep_freed_memory()
 
     dqn_cfg, n = config.dqn, config.num_envs

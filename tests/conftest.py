@@ -8,6 +8,9 @@ import time
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Runs compared for equality must compute alike: torch's threads fixed, not chosen by the
+# machine's load at each run's start (agent.train.idle_cores; tests/test_agent_training.py tries that)
+os.environ.setdefault("DQNBOT_TORCH_THREADS", str(len(os.sched_getaffinity(0))))
 
 
 def free_port() -> int:

@@ -250,3 +250,14 @@ def test_a_checkpoint_of_an_older_format_evaluates_but_is_not_resumed(tmp_path):
     policy = TorchPolicy.load(tmp_path / "old.pt")
     assert policy.label == f"{tmp_path / 'old.pt'} (step 480)"
     assert policy({"camera": np.zeros(policy.config.sim.image_shape, np.uint8)}) in range(4)
+
+
+def test_a_run_picks_one_thread_per_idle_core_and_keeps_the_number_for_its_resumption(tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.delenv("DQNBOT_TORCH_THREADS")
+    run = tmp_path / "run"
+    train(preset("fast", {**TINY, "total_steps": 96, "evaluation": {"interval": 10**6}}), run, device="cpu", show_progress=False)
+    chosen = json.loads((run / "config.json").read_text())["torch_threads"]
+    assert 1 <= chosen <= len(os.sched_getaffinity(0)) and torch.get_num_threads() == chosen
+    assert checkpoint.TrainingState.load(run / "checkpoint.pt").config["torch_threads"] == chosen
