@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from robot_bridge.errors import UserError
-from robot_bridge.scheduling import batch_scheduling, keep_cpus_awake, pin_process
+from robot_bridge.scheduling import batch_scheduling, keep_cpus_awake, pin_process, usable_cores
 
 
 # argparse types: a bad number is refused by argparse itself, with the flag's name and usage.
@@ -129,12 +129,12 @@ def _sim_config(args: argparse.Namespace):
 
 
 def robot_overrides(file: str) -> dict:
-    """The [sim] overrides that give the simulated robot a real one's limits and wheel base (robot.toml's [drive])."""
+    """The [sim] overrides of robot.toml ``file``'s [drive] (sim.config.drive_overrides)."""
     from robot_bridge.config import RobotConfig
-    from robot_bridge.tomlconfig import load_toml, to_dict
+    from robot_bridge.tomlconfig import load_toml
+    from sim.config import drive_overrides
 
-    drive = load_toml(RobotConfig, file).drive
-    return {"drive": to_dict(drive), "robot": {"wheel_base_m": drive.wheel_base_m}}
+    return drive_overrides(load_toml(RobotConfig, file).drive)
 
 
 def cmd_sim_view(args: argparse.Namespace) -> None:
@@ -413,7 +413,7 @@ def learnt_text(result) -> str:
 
 def busy_load() -> tuple[float | None, int]:
     """The last minute's load average if more than this process's own training kept the cores busy, else None."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = usable_cores()
     try:
         load = os.getloadavg()[0]
     except OSError:
@@ -521,8 +521,7 @@ def cmd_run(args: argparse.Namespace) -> None:
         try:
             stats = runtime.run(max_steps=args.max_steps, should_stop=stop.is_set, first_frame_timeout_s=args.timeout)
         except NoFrames as error:
-            where = ", ".join(options.listen + options.connect) or "the default endpoints"
-            raise UserError(f"{error} (on {where}, namespace {options.namespace}): is the robot's bridge or simulator running, "
+            raise UserError(f"{error} (on {options.endpoints_text}, namespace {options.namespace}): is the robot's bridge or simulator running, "
                             "and are --connect and --namespace the robot's?") from None  # fmt: skip
     over = f" over the last {len(stats.latencies_ms):,}" if len(stats.latencies_ms) < stats.decisions else ""
     print(f"dqnbot run: {stats.decisions} decisions, {latency_text(stats.latencies_ms)}{over}, robot stopped")
@@ -609,7 +608,7 @@ def cmd_score(args: argparse.Namespace) -> None:
 
 
 def cmd_bridge(args: argparse.Namespace) -> None:
-    from robot_bridge.bridge import Bridge, open_hardware
+    from robot_bridge.bridge import Bridge
     from robot_bridge.config import RobotConfig
     from robot_bridge.session import SessionOptions, open_session
     from robot_bridge.tomlconfig import load_toml
@@ -639,12 +638,7 @@ def cmd_bridge(args: argparse.Namespace) -> None:
             print(f"dqnbot bridge: {options.namespace} every {1000 * config.period_s:.0f} ms, SITL: a simulated robot under the bridge's drivers", file=sys.stderr, flush=True)
             node.run(max_steps=args.max_steps, should_stop=stop.is_set)
         return
-    if args.fake_hardware:
-        from robot_bridge.fake import open_fake_hardware
-
-        hardware = open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
-    else:
-        hardware = open_hardware(config)
+    hardware = _hardware_factory(args, None, [])(config)
     try:
         with open_session(options) as session, Bridge(session, options.keys, config, hardware, status_every_s=args.status_every) as bridge:
             print(f"dqnbot bridge: {options.namespace} every {1000 * config.period_s:.0f} ms", file=sys.stderr, flush=True)
@@ -653,25 +647,35 @@ def cmd_bridge(args: argparse.Namespace) -> None:
         hardware.close()
 
 
+def _hardware_factory(args: argparse.Namespace, world, simulated: list):
+    """How ``bridge`` opens its hardware from robot.toml: faked (--fake-hardware), simulated in
+    ``world`` (--sitl; each robot appended to ``simulated``, for the caller to close) or real."""
+    if args.fake_hardware:
+        from robot_bridge.fake import open_fake_hardware
+
+        return lambda config: open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
+    if world is not None:
+        from sim.sitl import open_sitl
+
+        def simulated_hardware(config):
+            simulated.append(open_sitl(config, world))
+            return simulated[-1].hardware
+
+        return simulated_hardware
+    from robot_bridge.bridge import open_hardware
+
+    return open_hardware
+
+
 def _look_at_hardware(args: argparse.Namespace, config, world) -> None:
     """``bridge --check`` and ``--snapshot``: the hardware (real, fake or simulated) looked at, the motors still."""
-    from robot_bridge.bridge import check, open_hardware
+    from robot_bridge.bridge import check
     from robot_bridge.drivers import open_camera
-    from robot_bridge.fake import fake_camera, open_fake_hardware
+    from robot_bridge.fake import fake_camera
     from robot_bridge.snapshot import snapshots
 
     simulated = []
-    if args.fake_hardware:
-        def hardware_factory(config):
-            return open_fake_hardware(config, args.camera_source, args.fake_range or (0.30,))
-    elif world is not None:
-        from sim.sitl import open_sitl
-
-        def hardware_factory(config):
-            simulated.append(open_sitl(config, world))
-            return simulated[-1].hardware
-    else:
-        hardware_factory = open_hardware
+    hardware_factory = _hardware_factory(args, world, simulated)
     try:
         if args.check:
             if not check(config, hardware_factory):
@@ -700,9 +704,8 @@ def cmd_estop(args: argparse.Namespace) -> None:
     with open_session(options) as session:
         reached = send_estop(session, options.keys, engage=not args.release, wait_s=args.timeout)
     if not reached:
-        where = ", ".join(options.listen + options.connect) or "the default endpoints"
         raise UserError(f"sent the {what} on {options.keys.estop}, but no robot listened there within {args.timeout:g} s "
-                        f"(on {where}): is the bridge running, and are --connect and --namespace the robot's?")  # fmt: skip
+                        f"(on {options.endpoints_text}): is the bridge running, and are --connect and --namespace the robot's?")  # fmt: skip
     print(f"dqnbot estop: {options.keys.estop}: " + ("released: the robot obeys cmd_vel again" if args.release else "STOP latched until 'dqnbot estop --release'"))
 
 

@@ -19,6 +19,11 @@ BAR = {"progress_m": 50.0, "far_fraction": 0.90, "collisions_per_1000": 2.0}
 BAR_STEPS = 5000  # the paper's evaluation, over which the bar's 50 m are driven
 
 
+def bar_progress_m(steps: int, bar_steps: int = BAR_STEPS) -> float:
+    """The bar's metres for a drive of ``steps`` steps: its 50 m in ``bar_steps``, in proportion."""
+    return BAR["progress_m"] * steps / bar_steps
+
+
 def drives(evaluation, progress_m: float = BAR["progress_m"]) -> bool:
     """Whether an evaluation (its EvalMetrics, or its row of evals.csv) meets the driving bar:
     at least ``progress_m`` (50 m) along the road, at least 90 % far steps, at most 2 collisions
@@ -57,10 +62,10 @@ class EvalMetrics:
 
     def drives(self) -> bool:
         """Whether this drive meets the driving bar, its 50 m in 5,000 steps in proportion to its steps."""
-        return drives(self, BAR["progress_m"] * self.steps / BAR_STEPS)
+        return drives(self, bar_progress_m(self.steps))
 
     def summary(self) -> str:
-        bar = f"{BAR['progress_m'] * self.steps / BAR_STEPS:.0f} m, {100 * BAR['far_fraction']:.0f} % far, at most {BAR['collisions_per_1000']:.0f} collisions/1000"
+        bar = f"{bar_progress_m(self.steps):.0f} m, {100 * BAR['far_fraction']:.0f} % far, at most {BAR['collisions_per_1000']:.0f} collisions/1000"
         return (
             f"score {self.score:.0f} (paper {self.paper_score:.0f}) | collisions/1000 {self.collisions_per_1000:.2f} | "
             f"far {100 * self.far_fraction:.1f}% | progress {self.progress_m:.1f} m ({self.laps:.2f} laps) | "
@@ -84,7 +89,7 @@ class Tally:
             (self.steps, self.collisions, self.far, self.progress_m), self._episode_start))  # fmt: skip
         if steps == 0:
             return None
-        driving = progress_m >= BAR["progress_m"] * steps / BAR_STEPS and 1000.0 * collisions / steps <= BAR["collisions_per_1000"]
+        driving = progress_m >= bar_progress_m(steps) and 1000.0 * collisions / steps <= BAR["collisions_per_1000"]
         return far / steps if driving else 0.0
 
     def end_episode(self) -> None:

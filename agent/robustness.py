@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.evaluation import BAR, drives, evaluate
+from agent.evaluation import BAR, bar_progress_m, drives, evaluate
 
 STEPS = 3000
 
@@ -204,14 +204,9 @@ def score(target: str, condition: Condition, steps: int = STEPS, seed: int = 0, 
     env = RoadEnv(condition.sim_config(world))
     env.sim.fixed_conditions = condition.conditions()
     metrics = evaluate(env, load_policy(target), steps, seed=seed)
-    bar_m = bar_progress_m(steps)
+    bar_m = bar_progress_m(steps, STEPS)  # the suite's bar: its 50 m in STEPS
     return {"model": str(target), "condition": condition.name, "group": condition.group, "drives": drives(metrics, bar_m), "bar_progress_m": bar_m,
             **metrics.as_dict()}  # fmt: skip
-
-
-def bar_progress_m(steps: int) -> float:
-    """The bar's metres for ``steps`` steps: 50 m in the suite's STEPS, in proportion for other lengths."""
-    return BAR["progress_m"] * steps / STEPS
 
 
 def run_suite(targets: list[str], suite: tuple[Condition, ...], steps: int = STEPS, seed: int = 0, workers: int = 1, progress=None,

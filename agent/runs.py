@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from robot_bridge.errors import UserError
+from robot_bridge.scheduling import usable_cores
 from robot_bridge.tomlconfig import toml_text
 
 ENGINES = ("local", "ray")
@@ -104,7 +105,7 @@ def run_local(runs: list[RunSpec], jobs: int, device: str = "cpu", show_progress
         raise UserError(f"--jobs must be at least 1, got {jobs}")
     totals = prepare(runs)
     waiting = pending(runs)
-    threads = max(1, (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) // jobs)
+    threads = max(1, usable_cores() // jobs)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "DQNBOT_TORCH_THREADS": str(threads)}
     running: list[tuple[RunSpec, subprocess.Popen]] = []
     failed: list[str] = []

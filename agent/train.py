@@ -28,6 +28,7 @@ from agent.policy import TorchPolicy
 from agent.preprocess import FrameStack, Preprocessor
 from agent.replay import ReplayBuffer
 from robot_bridge.errors import UserError
+from robot_bridge.scheduling import usable_cores
 from robot_bridge.tomlconfig import from_dict, merge, to_dict
 
 
@@ -118,7 +119,7 @@ def idle_cores(sample_s: float = 0.25) -> int:
     torch's intra-op threads, one per idle core. Its threads spin while they wait for work, so
     one per core on a machine where another process keeps a core busy runs at a third of the
     speed one thread reaches there (bench/busy_machine.py); alone, one per core is fastest."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = usable_cores()
 
     def idle_and_total() -> tuple[int, int]:
         with open("/proc/stat") as stat:

@@ -195,11 +195,11 @@ class Bridge(Node):
         self.steps += 1
 
     def status_text(self) -> str:
-        state = self.gate.output()
+        state, timing = self.gate.output(), self.timing.text()
         return (
             f"{self.steps} steps | duty L {self.duty[0]:+.2f} R {self.duty[1]:+.2f}"
             + (f" | STOPPED: {state.stopped_by}" if state.stopped_by else "")
-            + (f" | frame age ms p50/p99: {self.timing.text()}" if self.timing.summary() else "")
+            + (f" | frame age ms p50/p99: {timing}" if timing else "")
             + (f" | range sensors not answering: {', '.join(map(str, self.silent_ranges))}" if self.silent_ranges else "")
             + (f" | camera: {self.camera_misses} periods without a frame ({self.camera_error})" if self.camera_misses else "")
             + f" | rejected {self.counters.rejected}, out of order {self.counters.out_of_order}, stale {self.counters.stale}"

@@ -31,6 +31,11 @@ from typing import BinaryIO
 from robot_bridge.errors import UserError
 
 
+def usable_cores() -> int:
+    """The CPUs this process may run on (its affinity, as --cpus or taskset set it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def parse_cpus(text: str) -> frozenset[int]:
     """CPU numbers from a list like ``0``, ``0,2`` or ``0-3``; ValueError with the reason if malformed."""
     cpus: set[int] = set()

@@ -53,6 +53,11 @@ class SessionOptions:
         return cls(args.namespace, tuple(args.listen or ()), tuple(args.connect or ()), args.zenoh_config, args.multicast,
                    low_latency=args.low_latency)  # fmt: skip
 
+    @property
+    def endpoints_text(self) -> str:
+        """The endpoints given, for a message: "tcp/...:7447, ..." or "the default endpoints"."""
+        return ", ".join(self.listen + self.connect) or "the default endpoints"
+
     def check_camera_images(self, image_shape: tuple[int, int, int]) -> None:
         """Refuse, before starting, camera images the low-latency transport cannot carry."""
         if not self.low_latency:
@@ -137,5 +142,4 @@ def open_session(options: SessionOptions):
     try:
         return zenoh.open(zenoh_config(options))
     except zenoh.ZError as error:
-        where = ", ".join(options.listen + options.connect) or "the default endpoints"
-        raise UserError(f"cannot open a zenoh session on {where}: {_zenoh_error_text(error)}") from None
+        raise UserError(f"cannot open a zenoh session on {options.endpoints_text}: {_zenoh_error_text(error)}") from None

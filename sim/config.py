@@ -365,3 +365,10 @@ class SimConfig:
     def image_shape(self) -> tuple[int, int, int]:
         """(H, W, 3) of the observation image: the cameras side by side, left to right as listed."""
         return (self.cameras[0].height, sum(c.width for c in self.cameras), 3)
+
+
+def drive_overrides(drive: DriveConfig) -> dict:
+    """The [sim] overrides that give the simulated robot a real one's limits and wheels: robot.toml's [drive]."""
+    from robot_bridge.tomlconfig import to_dict
+
+    return {"drive": to_dict(drive), "robot": {"wheel_base_m": drive.wheel_base_m, "wheel_radius_m": drive.wheel_radius_m}}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from robot_bridge.config import RobotConfig
 from robot_bridge.tomlconfig import check, check_positive, from_dict, read_toml, replace, to_dict
-from sim.config import SimConfig
+from sim.config import SimConfig, drive_overrides
 
 
 @dataclass(frozen=True)
@@ -61,8 +61,7 @@ def world_for_robot(world: SimConfig, robot: RobotConfig) -> SimConfig:
           f"{camera.capture_width}x{camera.capture_height}: set [camera] capture_width and capture_height to the calibration's")  # fmt: skip
     sizes = {"width": camera.width, "height": camera.height, "capture_width": camera.capture_width, "capture_height": camera.capture_height}
     return replace(world, {
-        "drive": to_dict(robot.drive),
-        "robot": {"wheel_base_m": robot.drive.wheel_base_m, "wheel_radius_m": robot.drive.wheel_radius_m},
+        **drive_overrides(robot.drive),
         "ranges": {"count": len(robot.ranges.angles_deg), "min_m": robot.ranges.min_m, "max_m": robot.ranges.max_m},
         "cameras": [{**to_dict(world.cameras[0]), **sizes}],
         "motion": {"period_s": robot.period_s},

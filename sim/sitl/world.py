@@ -64,6 +64,7 @@ class SimulatedRobot:
         self.factory = factory
         self.angles = np.radians(np.asarray(robot.ranges.angles_deg, np.float64))
         self.ranges_m = np.full(len(self.angles), np.inf)
+        self._range_sensors, self._range_track = None, None  # the sensors of the road they were built for
         self.sim.restart(0, self.rng, seed=self.sitl.seed)
         self._sense_ranges()
         self.video = SimulatedVideo(self)
@@ -92,7 +93,7 @@ class SimulatedRobot:
 
     # --- what the drivers sense ------------------------------------------------------------
     def _sense_ranges(self) -> None:
-        if getattr(self, "_range_track", None) is not self.sim.track:  # a new road (random roads): sensors for its map
+        if self._range_track is not self.sim.track:  # a new road (random roads): sensors for its map
             self._range_sensors = RangeSensors(self.sim.config.ranges, self.sim.config.robot, self.sim.track, angles_rad=self.angles)
             self._range_track = self.sim.track
         self.ranges_m = self._range_sensors.read(self.sim.poses())[0]
